@@ -115,11 +115,13 @@ class Env(Generic[State, Params]):
         num_agents: size of the leading agent axis of actions, rewards and observations.
         num_actions: number of discrete actions per agent.
         view_names: the names accepted by :meth:`view`.
+        max_steps: the episode step limit T (time_frac = t / T).
     """
 
     num_agents: int = 1
     num_actions: int = 1
     view_names: tuple[str, ...] = ()
+    max_steps: int = 1
 
     @property
     def default_params(self) -> Params:
@@ -155,6 +157,10 @@ class Env(Generic[State, Params]):
     def unwrapped(self) -> Env:
         return self
 
+    def unwrap_state(self, state: Any) -> Any:
+        """The state of :attr:`unwrapped` inside a (possibly wrapped) state."""
+        return state
+
 
 class Wrapper(Env[State, Params]):
     """Delegates everything to ``env``; wrapper states hold the inner state as ``env_state``."""
@@ -164,6 +170,7 @@ class Wrapper(Env[State, Params]):
         self.num_agents = env.num_agents
         self.num_actions = env.num_actions
         self.view_names = env.view_names
+        self.max_steps = env.max_steps
 
     @property
     def default_params(self) -> Params:
@@ -175,6 +182,9 @@ class Wrapper(Env[State, Params]):
     @property
     def unwrapped(self) -> Env:
         return self.env.unwrapped
+
+    def unwrap_state(self, state: Any) -> Any:
+        return self.env.unwrap_state(state.env_state)
 
     def __getattr__(self, name: str) -> Any:
         # Task-specific helpers (e.g. evaluation episodes) stay reachable through wrappers.
@@ -238,7 +248,9 @@ class AutoReset(Wrapper):
         state, ts = self.env.reset(key, params)
         return state, ts.replace(final_state=state)
 
-    def step(self, key: jax.Array, state: Any, action: jax.Array, params: Any) -> tuple[Any, TimeStep]:
+    def step(
+        self, key: jax.Array, state: Any, action: jax.Array, params: Any
+    ) -> tuple[Any, TimeStep]:
         key_step, key_reset = jax.random.split(key)
         stepped, ts = self.env.step(key_step, state, action, params)
         fresh, _ = self.env.reset(key_reset, params)
@@ -246,9 +258,12 @@ class AutoReset(Wrapper):
         next_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), fresh, stepped)
         return next_state, ts.replace(final_state=stepped)
 
+    # AutoReset adds no state of its own.
     def view(self, name: str, state: Any, params: Any) -> Obs:
-        # AutoReset adds no state of its own.
         return self.env.view(name, state, params)
+
+    def unwrap_state(self, state: Any) -> Any:
+        return self.env.unwrap_state(state)
 
 
 def wrap_for_training(env: Env, structure: RewardStructure) -> Env:

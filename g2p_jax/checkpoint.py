@@ -1,0 +1,113 @@
+"""Orbax checkpoints of training runs, and frozen policies loaded from them.
+
+A run directory's ``checkpoints/<step>/`` holds three items:
+- ``state``: the whole :class:`g2p_jax.routines.TrainState` (params, optimiser state, the
+  environments' states and recurrent carries, the PRNG key, the update counter), from which the
+  run resumes exactly;
+- ``policy``: the learner's params alone, so a policy loads without knowing the train state;
+- ``config``: JSON with the run's config (network config, view, routine, ...) and progress.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Any
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+from g2p_jax.networks import ActorCritic, NetConfig
+
+
+def _manager(directory: str, max_to_keep: int | None = 2) -> ocp.CheckpointManager:
+    options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
+    return ocp.CheckpointManager(
+        os.path.abspath(directory), options=options, item_names=("state", "policy", "config")
+    )
+
+
+def save(directory: str, step: int, state: Any, params: Any, config: dict) -> None:
+    """Write checkpoint ``step`` (blocking, so a crash right after loses nothing)."""
+    with _manager(directory) as manager:
+        manager.save(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(state),
+                policy=ocp.args.StandardSave(params),
+                config=ocp.args.JsonSave(config),
+            ),
+        )
+        manager.wait_until_finished()
+
+
+def latest_step(directory: str) -> int | None:
+    if not os.path.isdir(directory):
+        return None
+    with _manager(directory) as manager:
+        return manager.latest_step()
+
+
+def restore(directory: str, target: Any, step: int | None = None) -> tuple[Any, dict, int]:
+    """Restore the train state into the structure (and shardings) of ``target``.
+
+    Returns ``(state, config, step)``; raises ``FileNotFoundError`` when there is none.
+    """
+    with _manager(directory) as manager:
+        step = manager.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint under {directory}")
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
+        restored = manager.restore(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract), config=ocp.args.JsonRestore()
+            ),
+        )
+    return restored["state"], restored["config"], step
+
+
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """A frozen policy: network config, params and the view it reads.
+
+    ``apply(obs[N, ...], carry f32[N, H], start bool[N]) -> (carry, pi, value)``.
+    """
+
+    net: NetConfig
+    params: Any
+    view: str
+    config: dict
+
+    @property
+    def network(self) -> ActorCritic:
+        return ActorCritic(self.net)
+
+    def apply(self, obs: dict, carry: jax.Array, start: jax.Array):
+        return self.network.apply(self.params, obs, carry, start)
+
+    def initial_carry(self, batch: int) -> jax.Array:
+        return self.network.initial_carry(batch)
+
+
+def load_policy(path: str, step: int | None = None) -> Policy:
+    """Load the learner of a run directory (or of its ``checkpoints/`` folder) as a frozen
+    :class:`Policy`; the latest checkpoint unless ``step`` is given."""
+    directory = path
+    if os.path.isdir(os.path.join(path, "checkpoints")):
+        directory = os.path.join(path, "checkpoints")
+    with _manager(directory) as manager:
+        step = manager.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint under {directory}")
+        restored = manager.restore(
+            step,
+            args=ocp.args.Composite(
+                policy=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()
+            ),
+        )
+    config = restored["config"]
+    params = jax.tree.map(np.asarray, restored["policy"])
+    net = NetConfig.from_dict(config["net"])
+    return Policy(net=net, params=params, view=config["view"], config=config)

@@ -1,0 +1,68 @@
+"""Evaluation on a task's fixed episodes (every routine is scored on exactly the same ones)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from g2p_envs.core import Env
+from g2p_jax.rollout import ApplyFn, agent_start, batched_view, unfold_agents
+
+
+def make_evaluate(
+    env: Env, view: str, apply_fn: ApplyFn, carry_size: int, split: str = "val",
+    deterministic: bool = False,
+):
+    """Builds ``evaluate(params, env_params, key) -> dict of f32[num_episodes] metrics``.
+
+    ``env`` is the bare task (``env.unwrapped`` is taken); it must provide
+    ``num_eval_episodes(split)`` and ``reset_eval(index, params, split)``. All episodes run in
+    parallel until each has ended (a ``while_loop``, so a policy that stops early costs little);
+    each episode's metrics are those of the step that ended it. Actions are sampled (habitat's
+    default) unless ``deterministic``.
+    """
+    env = env.unwrapped
+    num = env.num_eval_episodes(split)
+    num_agents = env.num_agents
+    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+
+    def evaluate(params: Any, env_params: Any, key: jax.Array) -> dict[str, jax.Array]:
+        index = jnp.arange(num, dtype=jnp.int32)
+        state, ts = jax.vmap(env.reset_eval, in_axes=(0, None, None))(index, env_params, split)
+        carry = jnp.zeros((num * num_agents, carry_size), jnp.float32)
+        finished = jnp.zeros((num,), bool)
+        metrics = jax.tree.map(jnp.zeros_like, ts.metrics)
+
+        def cond(loop):
+            t, _, _, finished, _, _ = loop
+            return jnp.logical_and(t < env.max_steps + 1, ~finished.all())
+
+        def body(loop):
+            t, state, carry, finished, metrics, key = loop
+            key, key_act, key_step = jax.random.split(key, 3)
+            obs = batched_view(env, view, state, env_params)
+            start = agent_start(jnp.full((num,), t == 0), num_agents)
+            carry, pi, _ = apply_fn(params, obs, carry, start)
+            action = pi.mode() if deterministic else pi.sample(seed=key_act)
+            state, ts = step(
+                jax.random.split(key_step, num), state, unfold_agents(action, num_agents),
+                env_params,
+            )
+            new = jnp.logical_and(ts.done, ~finished)
+            metrics = jax.tree.map(lambda m, v: jnp.where(new, v, m), metrics, ts.metrics)
+            return t + 1, state, carry, jnp.logical_or(finished, ts.done), metrics, key
+
+        loop = (jnp.asarray(0), state, carry, finished, metrics, key)
+        _, _, _, finished, metrics, _ = jax.lax.while_loop(cond, body, loop)
+        return {**metrics, "finished": finished.astype(jnp.float32)}
+
+    return evaluate
+
+
+def summarize(metrics: dict[str, Any]) -> dict[str, float]:
+    """Means over episodes, as Python floats."""
+    return {k: float(np.mean(np.asarray(v))) for k, v in metrics.items()}
+

@@ -1,0 +1,113 @@
+"""Recurrent PPO (habitat-lab's PointNav recipe by default); A2C is the special case
+``num_epochs=1, num_minibatches=1, clip=inf`` (see :meth:`PPOConfig.a2c`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from g2p_jax.rollout import ApplyFn, Transition, unroll
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters; defaults are habitat-lab's ppo_pointnav.yaml (v0.1.6).
+
+    Attributes:
+        lr, eps: Adam learning rate and epsilon.
+        clip: PPO ratio clip (also clips the value loss, as habitat's use_clipped_value_loss).
+        num_epochs, num_minibatches: SGD passes over a rollout, and sequence minibatches per pass.
+        value_coef, entropy_coef, max_grad_norm: loss weights and gradient clipping.
+        gamma, gae_lambda: discount and GAE parameter.
+        linear_decay: decay lr and clip linearly to 0 over the RL updates.
+        normalize_advantage: standardise advantages per minibatch.
+    """
+
+    lr: float = 2.5e-4
+    eps: float = 1e-5
+    clip: float = 0.1
+    num_epochs: int = 4
+    num_minibatches: int = 2
+    value_coef: float = 0.5
+    entropy_coef: float = 0.01
+    max_grad_norm: float = 0.5
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    linear_decay: bool = True
+    normalize_advantage: bool = True
+
+    @classmethod
+    def a2c(cls, **overrides: Any) -> PPOConfig:
+        """Synchronous advantage actor-critic: one pass, no clipping."""
+        base = dict(num_epochs=1, num_minibatches=1, clip=1e9, linear_decay=False)
+        return cls(**{**base, **overrides})
+
+
+def gae(
+    reward: jax.Array, value: jax.Array, done: jax.Array, last_value: jax.Array,
+    gamma: float, gae_lambda: float,
+) -> tuple[jax.Array, jax.Array]:
+    """Generalised advantage estimation.
+
+    reward, value: f32[T, n]; done: bool[T, n] (episode ended after step t, so no bootstrap
+    across it; truncation is treated as termination, as in habitat-lab); last_value: f32[n].
+    Returns (advantages, returns), both f32[T, n].
+    """
+    not_done = 1.0 - done.astype(jnp.float32)
+
+    def body(next_adv_value, inputs):
+        next_adv, next_value = next_adv_value
+        r, v, nd = inputs
+        delta = r + gamma * next_value * nd - v
+        adv = delta + gamma * gae_lambda * nd * next_adv
+        return (adv, v), adv
+
+    _, adv = jax.lax.scan(
+        body, (jnp.zeros_like(last_value), last_value), (reward, value, not_done), reverse=True
+    )
+    return adv, adv + value
+
+
+def ppo_loss_fn(apply_fn: ApplyFn, cfg: PPOConfig, clip: jax.Array):
+    """The clipped PPO objective over a minibatch ``(carry0, (transitions, adv, returns))``."""
+
+    def loss_fn(params, minibatch):
+        carry0, (tr, adv, returns) = minibatch
+        pi, value = unroll(apply_fn, params, tr.obs, tr.start, carry0)
+        log_prob = pi.log_prob(tr.action)
+        ratio = jnp.exp(log_prob - tr.log_prob)
+        if cfg.normalize_advantage:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        surrogate = jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - clip, 1.0 + clip) * adv)
+        policy_loss = -surrogate.mean()
+        value_clipped = tr.value + jnp.clip(value - tr.value, -clip, clip)
+        value_loss = 0.5 * jnp.maximum(
+            jnp.square(value - returns), jnp.square(value_clipped - returns)
+        ).mean()
+        entropy = pi.entropy().mean()
+        loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+        aux = {
+            "policy_loss": policy_loss,
+            "value_loss": value_loss,
+            "entropy": entropy,
+            "approx_kl": ((ratio - 1.0) - jnp.log(ratio)).mean(),
+            "clip_frac": (jnp.abs(ratio - 1.0) > clip).astype(jnp.float32).mean(),
+        }
+        return loss, aux
+
+    return loss_fn
+
+
+def ppo_batch(
+    transitions: Transition, last_value: jax.Array, cfg: PPOConfig
+) -> tuple[Transition, jax.Array, jax.Array]:
+    adv, returns = gae(
+        transitions.reward, transitions.value, transitions.done, last_value,
+        cfg.gamma, cfg.gae_lambda,
+    )
+    # The episode bookkeeping is not part of the loss; drop it so minibatching ignores it.
+    tr = transitions._replace(ep_done=None, ep_metrics=None)
+    return tr, adv, returns

@@ -1,0 +1,166 @@
+"""The host loop: jitted chunks of updates with a progress bar, JSONL metrics, evaluation on the
+fixed episodes at chosen fractions of the budget, and Orbax checkpoints after every chunk, from
+which an interrupted run resumes exactly."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from typing import Any
+
+import jax
+from tqdm import tqdm
+
+from g2p_envs.core import Env
+from g2p_jax import checkpoint
+from g2p_jax.evaluate import make_evaluate, summarize
+from g2p_jax.rollout import Teacher
+from g2p_jax.routines import Trainer, TrainConfig
+
+
+def frac_label(frac: float) -> str:
+    return f"@{round(frac * 100):d}%"
+
+
+def _read_jsonl(path: str) -> list[dict]:
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def _write_jsonl(path: str, records: list[dict]) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        for r in records:
+            f.write(json.dumps(r) + "\n")
+    os.replace(tmp, path)
+
+
+def _append_jsonl(path: str, records: list[dict]) -> None:
+    with open(path, "a") as f:
+        for r in records:
+            f.write(json.dumps(r) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def chunk_record(metrics: dict[str, Any]) -> dict[str, float]:
+    """Turns a chunk's reduced metrics into means: ``<m>_sum / episodes`` -> ``train_<m>``."""
+    m = {k: float(v) for k, v in metrics.items()}
+    episodes = m.pop("episodes")
+    out = {"train_episodes": episodes}
+    for k in list(m):
+        if k.endswith("_sum"):
+            value = m.pop(k)
+            out["train_" + k[: -len("_sum")]] = value / episodes if episodes > 0 else float("nan")
+    out.update(m)
+    return out
+
+
+def run(
+    config: TrainConfig,
+    env: Env,
+    env_params: Any,
+    out_dir: str,
+    teacher: Teacher | None = None,
+    run_info: dict | None = None,
+    resume: bool = True,
+    progress: bool = True,
+    max_chunks: int | None = None,
+) -> dict[str, dict[str, float]]:
+    """Train ``config`` on ``env`` (wrapped for training), writing under ``out_dir``:
+    ``metrics.jsonl`` (one ``"kind": "train"`` record per chunk, one ``"kind": "eval"`` record
+    per evaluation), ``checkpoints/`` and ``config.json``.
+
+    Resumes from the latest checkpoint when ``resume`` and one exists with the same config.
+    ``max_chunks`` stops after that many chunks in this call (for time-limited jobs; the next
+    call resumes). Returns ``{"@10%": {metric: mean}, ...}`` for every evaluation fraction.
+    """
+    os.makedirs(out_dir, exist_ok=True)
+    ckpt_dir = os.path.join(out_dir, "checkpoints")
+    log_path = os.path.join(out_dir, "metrics.jsonl")
+    trainer = Trainer(config, env, teacher)
+    teacher_params = None if teacher is None else teacher.params
+    saved_config = {"train": config.to_dict(), "net": config.net.to_dict(), "view": config.view,
+                    "routine": config.routine, **(run_info or {})}
+
+    state = trainer.init(jax.random.PRNGKey(config.seed), env_params)
+    first_chunk = 0
+    step = checkpoint.latest_step(ckpt_dir) if resume else None
+    if step is not None:
+        state, stored, _ = checkpoint.restore(ckpt_dir, state, step)
+        if stored["train"] != json.loads(json.dumps(config.to_dict())):
+            raise ValueError(
+                f"{out_dir} holds a run with another config; pass a fresh --out or delete it"
+            )
+        first_chunk = step
+        records = [r for r in _read_jsonl(log_path) if r["chunk"] < first_chunk]
+        _write_jsonl(log_path, records)
+    else:
+        if os.path.isdir(ckpt_dir) and not resume:
+            raise FileExistsError(f"{ckpt_dir} exists; remove it or resume")
+        _write_jsonl(log_path, [])
+    with open(os.path.join(out_dir, "config.json"), "w") as f:
+        json.dump(saved_config, f, indent=2)
+
+    evaluate = jax.jit(
+        make_evaluate(env, config.view, trainer.apply, trainer.carry_size, config.eval_split)
+    )
+    eval_chunks = {round(f * config.num_chunks) - 1: f for f in config.eval_fracs}
+    results = {}
+    for r in _read_jsonl(log_path):
+        if r["kind"] == "eval":
+            results[frac_label(r["frac"])] = {k: r[k] for k in r["metrics"]}
+
+    bar = tqdm(
+        total=config.num_updates * config.steps_per_update,
+        initial=first_chunk * config.updates_per_chunk * config.steps_per_update,
+        unit="step", unit_scale=True, disable=not progress, desc=config.routine,
+        file=sys.stderr, dynamic_ncols=True,
+    )
+    last_chunk = config.num_chunks
+    if max_chunks is not None:
+        last_chunk = min(last_chunk, first_chunk + max_chunks)
+    for chunk in range(first_chunk, last_chunk):
+        state = trainer.enter_phase(state, chunk)
+        kind, _, _ = config.phase_of_chunk(chunk)
+        fn = trainer.chunk(chunk)
+        t0 = time.perf_counter()
+        state, metrics = fn(state, env_params, teacher_params)
+        metrics = jax.device_get(metrics)
+        seconds = time.perf_counter() - t0
+        env_steps = (chunk + 1) * config.updates_per_chunk * config.steps_per_update
+        record = {
+            "kind": "train", "chunk": chunk, "phase": kind, "update": int(state.update),
+            "env_steps": env_steps, "seconds": seconds,
+            "steps_per_second": config.updates_per_chunk * config.steps_per_update / seconds,
+            **chunk_record(metrics),
+        }
+        records = [record]
+        if chunk in eval_chunks:
+            t0 = time.perf_counter()
+            key = jax.random.fold_in(jax.random.PRNGKey(config.seed + 1), chunk)
+            ev = summarize(evaluate(state.params, env_params, key))
+            frac = eval_chunks[chunk]
+            records.append({"kind": "eval", "chunk": chunk, "frac": frac, "env_steps": env_steps,
+                            "split": config.eval_split, "seconds": time.perf_counter() - t0,
+                            "metrics": sorted(ev), **ev})
+            results[frac_label(frac)] = ev
+        _append_jsonl(log_path, records)
+        checkpoint.save(ckpt_dir, chunk + 1, state, state.params, saved_config)
+        bar.update(config.updates_per_chunk * config.steps_per_update)
+        shown = {k: record[k] for k in ("train_success", "train_spl", "il_loss") if k in record}
+        if chunk in eval_chunks:
+            shown["val_spl"] = results[frac_label(eval_chunks[chunk])].get("spl", float("nan"))
+        bar.set_postfix({k: f"{v:.3f}" for k, v in shown.items()}, refresh=False)
+    bar.close()
+    return results
+
+
+def evaluations(out_dir: str) -> list[dict]:
+    """The eval records of a run's metrics.jsonl."""
+    return [r for r in _read_jsonl(os.path.join(out_dir, "metrics.jsonl")) if r["kind"] == "eval"]
+

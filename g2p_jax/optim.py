@@ -67,7 +67,7 @@ def sgd_epochs(
             )
             (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, mb)
             updates, opt_state = tx.update(grads, opt_state, params)
-            aux = {**aux, "grad_norm": optax.global_norm(grads)}
+            aux = {**aux, "grad_norm": optax.tree.norm(grads)}
             return (optax.apply_updates(params, updates), opt_state), aux
 
         return jax.lax.scan(minibatch, state, perm)

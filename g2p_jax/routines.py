@@ -86,7 +86,8 @@ class TrainConfig:
                 raise ValueError(f"eval fraction {frac} is not a multiple of 1/{self.num_chunks}")
         if self.routine == "gridtopix_then_directpix":
             il_chunks = self.il_frac * self.num_chunks
-            if abs(il_chunks - round(il_chunks)) > 1e-6 or not 0 < round(il_chunks) < self.num_chunks:
+            whole = abs(il_chunks - round(il_chunks)) < 1e-6
+            if not whole or not 0 < round(il_chunks) < self.num_chunks:
                 raise ValueError(f"il_frac {self.il_frac} must be a multiple of 1/{self.num_chunks}"
                                  " strictly between 0 and 1")
 

@@ -17,7 +17,7 @@ from g2p_envs.core import Env
 from g2p_jax import checkpoint
 from g2p_jax.evaluate import make_evaluate, summarize
 from g2p_jax.rollout import Teacher
-from g2p_jax.routines import Trainer, TrainConfig
+from g2p_jax.routines import TrainConfig, Trainer
 
 
 def frac_label(frac: float) -> str:

@@ -1,0 +1,75 @@
+import json
+
+import chex
+import jax
+import pytest
+from toy_env import REWARD, Toy
+
+from g2p_envs.core import wrap_for_training
+from g2p_jax import checkpoint
+from g2p_jax.networks import NetConfig
+from g2p_jax.ppo import PPOConfig
+from g2p_jax.routines import TrainConfig, Trainer
+from g2p_jax.runner import run
+
+
+def _config(**kw):
+    base = dict(
+        routine="expert", total_steps=16 * 8 * 12, view="grid", num_envs=16, rollout_len=8,
+        net=NetConfig(encoder="mlp", num_actions=4, vector_keys=("vec",), hidden_size=16),
+        num_chunks=6, eval_fracs=(0.5, 1.0), ppo=PPOConfig(lr=1e-3),
+    )
+    return TrainConfig(**{**base, **kw})
+
+
+def test_round_trip_restores_every_leaf(tmp_path):
+    env = wrap_for_training(Toy(), REWARD)
+    trainer = Trainer(_config(), env)
+    state = trainer.init(jax.random.PRNGKey(0), env.default_params)
+    state, _ = trainer.chunk(0)(state, env.default_params, None)
+    checkpoint.save(str(tmp_path), 1, state, state.params, {"net": _config().net.to_dict(),
+                                                             "view": "grid"})
+    target = trainer.init(jax.random.PRNGKey(5), env.default_params)
+    restored, config, step = checkpoint.restore(str(tmp_path), target)
+    assert step == 1 and config["view"] == "grid"
+    chex.assert_trees_all_equal(restored, state)
+    policy = checkpoint.load_policy(str(tmp_path))
+    chex.assert_trees_all_close(policy.params, jax.device_get(state.params))
+    assert policy.view == "grid" and policy.net == _config().net
+
+
+def _train_records(out_dir):
+    with open(f"{out_dir}/metrics.jsonl") as f:
+        records = [json.loads(line) for line in f]
+    drop = ("seconds", "steps_per_second")
+    return [{k: v for k, v in r.items() if k not in drop} for r in records]
+
+
+def test_interrupted_run_resumes_exactly(tmp_path):
+    env = wrap_for_training(Toy(), REWARD)
+    cfg = _config()
+    straight, split = str(tmp_path / "straight"), str(tmp_path / "split")
+    full = run(cfg, env, env.default_params, straight, progress=False)
+    # Stop after 2 chunks (as a crash or a time limit would), then resume in a new call.
+    run(cfg, env, env.default_params, split, progress=False, max_chunks=2)
+    assert checkpoint.latest_step(f"{split}/checkpoints") == 2
+    resumed = run(cfg, env, env.default_params, split, progress=False)
+    assert resumed == full
+    a = checkpoint.load_policy(straight)
+    b = checkpoint.load_policy(split)
+    chex.assert_trees_all_equal(a.params, b.params)
+    assert _train_records(straight) == _train_records(split)
+    assert set(full) == {"@50%", "@100%"}
+
+
+def test_resuming_with_another_config_is_refused(tmp_path):
+    env = wrap_for_training(Toy(), REWARD)
+    out = str(tmp_path / "run")
+    run(_config(), env, env.default_params, out, progress=False, max_chunks=1)
+    with pytest.raises(ValueError, match="another config"):
+        run(_config(seed=9), env, env.default_params, out, progress=False)
+
+
+def test_load_policy_without_checkpoint_is_a_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        checkpoint.load_policy(str(tmp_path))

@@ -1,0 +1,52 @@
+import chex
+import jax
+import jax.numpy as jnp
+import pytest
+
+from g2p_jax.networks import ActorCritic, NetConfig, init_params
+
+
+@pytest.mark.parametrize(
+    "encoder, shape, dtype, hidden",
+    [("simple_cnn", (64, 64, 3), jnp.uint8, 32), ("grid_cnn", (32, 32, 2), jnp.float32, 16),
+     ("nature_cnn", (96, 72, 1), jnp.uint8, 8), ("nature_cnn_k4", (84, 84, 3), jnp.uint8, 8)],
+)
+def test_actor_critic_shapes(encoder, shape, dtype, hidden):
+    cfg = NetConfig(encoder=encoder, num_actions=4, image_key="img", polar_key="goal",
+                    hidden_size=hidden, feature_size=32)
+    net = ActorCritic(cfg)
+    spec = {"img": jax.ShapeDtypeStruct((1,) + shape, dtype),
+            "goal": jax.ShapeDtypeStruct((1, 2), jnp.float32)}
+    params = init_params(net, jax.random.PRNGKey(0), spec)
+    n = 5
+    obs = {"img": jnp.zeros((n,) + shape, dtype), "goal": jnp.ones((n, 2))}
+    carry, pi, value = net.apply(params, obs, net.initial_carry(n), jnp.zeros(n, bool))
+    chex.assert_shape(carry, (n, hidden))
+    chex.assert_shape(pi.logits, (n, 4))
+    chex.assert_shape(value, (n,))
+
+
+def test_start_flag_zeroes_the_carry():
+    cfg = NetConfig(encoder="mlp", num_actions=3, vector_keys=("v",), hidden_size=8)
+    net = ActorCritic(cfg)
+    params = init_params(net, jax.random.PRNGKey(0), {"v": jax.ShapeDtypeStruct((1, 4),
+                                                                                jnp.float32)})
+    obs = {"v": jnp.ones((2, 4))}
+    junk = jnp.full((2, 8), 3.0)
+    out_reset = net.apply(params, obs, junk, jnp.array([True, True]))
+    out_zero = net.apply(params, obs, jnp.zeros((2, 8)), jnp.array([False, False]))
+    chex.assert_trees_all_close(out_reset[0], out_zero[0])
+    out_keep = net.apply(params, obs, junk, jnp.array([False, False]))
+    assert not jnp.allclose(out_keep[0], out_zero[0])
+
+
+def test_bad_configs_raise():
+    with pytest.raises(ValueError, match="unknown encoder"):
+        NetConfig(encoder="resnet", num_actions=4)
+    with pytest.raises(ValueError, match="needs an image_key"):
+        NetConfig(encoder="simple_cnn", num_actions=4)
+
+
+def test_config_round_trips_through_dict():
+    cfg = NetConfig(encoder="mlp", num_actions=5, vector_keys=("a", "b"), mlp_layers=(8, 8))
+    assert NetConfig.from_dict(cfg.to_dict()) == cfg

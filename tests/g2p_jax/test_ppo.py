@@ -1,0 +1,89 @@
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+from toy_env import REWARD, Toy
+
+from g2p_envs.core import wrap_for_training
+from g2p_jax.networks import NetConfig
+from g2p_jax.ppo import PPOConfig, gae
+from g2p_jax.routines import TrainConfig, Trainer
+
+
+def gae_oracle(reward, value, done, last_value, gamma, lam):
+    """Textbook GAE written as an explicit backward loop."""
+    T, n = reward.shape
+    adv = np.zeros((T, n))
+    for j in range(n):
+        running = 0.0
+        for t in reversed(range(T)):
+            next_value = last_value[j] if t == T - 1 else value[t + 1, j]
+            nd = 1.0 - float(done[t, j])
+            delta = reward[t, j] + gamma * next_value * nd - value[t, j]
+            running = delta + gamma * lam * nd * running
+            adv[t, j] = running
+    return adv
+
+
+def test_gae_matches_an_explicit_loop():
+    rng = np.random.default_rng(0)
+    reward, value = rng.normal(size=(9, 3)), rng.normal(size=(9, 3))
+    done = rng.random((9, 3)) < 0.3
+    last = rng.normal(size=3)
+    adv, ret = gae(jnp.asarray(reward), jnp.asarray(value), jnp.asarray(done), jnp.asarray(last),
+                   0.99, 0.95)
+    np.testing.assert_allclose(adv, gae_oracle(reward, value, done, last, 0.99, 0.95), atol=1e-5)
+    np.testing.assert_allclose(ret, np.asarray(adv) + value, atol=1e-6)
+
+
+def _toy_config(**kw):
+    base = dict(
+        routine="expert", total_steps=32 * 16 * 40, view="grid", num_envs=32, rollout_len=16,
+        net=NetConfig(encoder="mlp", num_actions=4, vector_keys=("vec",), hidden_size=32),
+        num_chunks=10, eval_fracs=(0.1, 1.0), ppo=PPOConfig(lr=3e-3, entropy_coef=0.0),
+    )
+    return TrainConfig(**{**base, **kw})
+
+
+def test_ppo_learns_the_toy_task_and_compiles_once():
+    env = wrap_for_training(Toy(), REWARD)
+    params = env.default_params
+    trainer = Trainer(_toy_config(), env)
+    state = trainer.init(jax.random.PRNGKey(0), params)
+    chunk = trainer.chunk(0)
+    traced = chex.assert_max_traces(n=1)(lambda s, p: chunk(s, p, None))
+    successes = []
+    for _ in range(10):
+        state, metrics = traced(state, params)
+        successes.append(float(metrics["success_sum"] / metrics["episodes"]))
+    # A uniform policy is right 25% of the time; PPO must get well beyond it.
+    assert successes[0] < 0.5
+    assert successes[-1] > 0.9
+    assert int(state.update) == 40
+
+
+def test_a2c_is_a_ppo_special_case():
+    cfg = PPOConfig.a2c(lr=1e-3)
+    assert (cfg.num_epochs, cfg.num_minibatches, cfg.linear_decay) == (1, 1, False)
+    env = wrap_for_training(Toy(), REWARD)
+    trainer = Trainer(_toy_config(ppo=cfg), env)
+    state = trainer.init(jax.random.PRNGKey(0), env.default_params)
+    state, metrics = trainer.chunk(0)(state, env.default_params, None)
+    assert float(metrics["clip_frac"]) == 0.0
+
+
+def test_pure_train_vmaps_over_seeds():
+    env = wrap_for_training(Toy(), REWARD)
+    cfg = _toy_config(total_steps=32 * 16 * 10, num_chunks=10)
+    trainer = Trainer(cfg, env)
+    train = jax.jit(jax.vmap(lambda k: trainer.train(k, env.default_params)))
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    states, metrics = train(keys)
+    assert states.update.shape == (2,)
+    np.testing.assert_array_equal(states.update, [10, 10])
+    # Different seeds give different learners.
+    leaves = jax.tree.leaves(states.params)
+    assert not np.allclose(leaves[0][0], leaves[0][1])
+    # Same seed, same run.
+    again, _ = train(keys)
+    chex.assert_trees_all_equal(again.params, states.params)

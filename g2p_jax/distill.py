@@ -14,7 +14,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from g2p_jax.rollout import ApplyFn, unroll
+from g2p_jax.networks import ActorCritic
+from g2p_jax.rollout import unroll
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,13 +72,13 @@ def cross_entropy(target_probs: jax.Array, logits: jax.Array) -> jax.Array:
     return -(target_probs * jax.nn.log_softmax(logits)).sum(-1)
 
 
-def distill_loss_fn(apply_fn: ApplyFn):
+def distill_loss_fn(network: ActorCritic):
     """The GridToPix loss over a minibatch ``(carry0, transitions)`` (targets stored in the
     transitions by the rollout)."""
 
     def loss_fn(params, minibatch):
         carry0, tr = minibatch
-        pi, _ = unroll(apply_fn, params, tr.obs, tr.start, carry0)
+        pi, _ = unroll(network, params, tr.obs, tr.start, carry0)
         ce = cross_entropy(tr.target, pi.logits).mean()
         agree = (pi.logits.argmax(-1) == tr.target.argmax(-1)).astype(jnp.float32).mean()
         return ce, {"il_loss": ce, "agreement": agree, "entropy": pi.entropy().mean()}

@@ -30,13 +30,14 @@ NATURE_CNN: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (64, 3, 
 # The paper's predator-prey variant of the Nature CNN: 32, 64, 64 filters, all k4 s2.
 NATURE_CNN_K4: tuple[tuple[int, int, int], ...] = ((32, 4, 2), (64, 4, 2), (64, 4, 2))
 
-# name -> (conv layers, ReLU after the last conv?); None for the MLP encoder.
-ENCODERS: dict[str, tuple[tuple[tuple[int, int, int], ...], bool] | None] = {
+# name -> (conv layers, ReLU after the last conv?, padding); None for the MLP encoder.
+ENCODERS: dict[str, tuple[tuple[tuple[int, int, int], ...], bool, str] | None] = {
     # habitat's SimpleCNN has no ReLU after its last conv.
-    "simple_cnn": (SIMPLE_CNN, False),
-    "grid_cnn": (GRID_CNN, True),
-    "nature_cnn": (NATURE_CNN, True),
-    "nature_cnn_k4": (NATURE_CNN_K4, True),
+    "simple_cnn": (SIMPLE_CNN, False, "VALID"),
+    # SAME padding: the map's border cells matter, and small maps (16x16) still fit four blocks.
+    "grid_cnn": (GRID_CNN, True, "SAME"),
+    "nature_cnn": (NATURE_CNN, True, "VALID"),
+    "nature_cnn_k4": (NATURE_CNN_K4, True, "VALID"),
     "mlp": None,
 }
 
@@ -53,10 +54,14 @@ class NetConfig:
         polar_key: observation key holding a (rho, phi) goal, embedded as (rho, cos phi, sin phi)
             and concatenated to the visual feature; ``None`` when absent.
         vector_keys: further float observation keys concatenated as they are (mlp input).
+        conv_widths: output channels of the encoder's conv layers, overriding the
+            architecture's (same length); ``None`` keeps the paper's widths. Small presets narrow
+            the convs to fit a CPU budget.
         feature_size: width of the encoder's final linear layer.
         hidden_size: GRU width (ignored when not recurrent).
         mlp_layers: widths of the mlp encoder's linear layers.
         recurrent: whether a GRU sits between encoder and heads.
+        conv_impl: "auto", "lax" or "patches" (see :class:`Conv2D`; same params either way).
     """
 
     encoder: str
@@ -64,10 +69,12 @@ class NetConfig:
     image_key: str | None = None
     polar_key: str | None = None
     vector_keys: tuple[str, ...] = ()
+    conv_widths: tuple[int, ...] | None = None
     feature_size: int = 512
     hidden_size: int = 512
     mlp_layers: tuple[int, ...] = (64, 64, 64)
     recurrent: bool = True
+    conv_impl: str = "auto"
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -76,6 +83,20 @@ class NetConfig:
             raise ValueError(f"encoder {self.encoder!r} needs an image_key")
         if self.num_actions < 1:
             raise ValueError("num_actions must be positive")
+        spec = ENCODERS[self.encoder]
+        if self.conv_widths is not None and (spec is None or len(self.conv_widths) != len(spec[0])):
+            raise ValueError(
+                f"conv_widths {self.conv_widths} do not match encoder {self.encoder!r}"
+            )
+
+    @property
+    def convs(self) -> tuple[tuple[int, int, int], ...]:
+        """(features, kernel, stride) of the conv layers, with ``conv_widths`` applied."""
+        spec = ENCODERS[self.encoder]
+        if spec is None:
+            return ()
+        widths = self.conv_widths or tuple(f for f, _, _ in spec[0])
+        return tuple((w, k, s) for w, (_, k, s) in zip(widths, spec[0], strict=True))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -85,22 +106,88 @@ class NetConfig:
         d = dict(d)
         d["vector_keys"] = tuple(d.get("vector_keys", ()))
         d["mlp_layers"] = tuple(d.get("mlp_layers", (64, 64, 64)))
+        if d.get("conv_widths") is not None:
+            d["conv_widths"] = tuple(d["conv_widths"])
         return cls(**d)
 
 
+def _same_padding(size: int, kernel: int, stride: int) -> tuple[int, int]:
+    out = -(-size // stride)
+    total = max((out - 1) * stride + kernel - size, 0)
+    return total // 2, total - total // 2
+
+
+def image_patches(x: jax.Array, kernel: int, stride: int) -> jax.Array:
+    """[N, H, W, C] -> [N, H', W', kernel * kernel * C] (VALID), ordered (row, col, channel)
+    like a flattened ``[k, k, C, F]`` conv kernel, from strided slices only."""
+    n, h, w, c = x.shape
+    ho, wo = (h - kernel) // stride + 1, (w - kernel) // stride + 1
+    cols = [
+        x[:, i : i + stride * (ho - 1) + 1 : stride, j : j + stride * (wo - 1) + 1 : stride, :]
+        for i in range(kernel)
+        for j in range(kernel)
+    ]
+    return jnp.concatenate(cols, axis=-1)
+
+
+class Conv2D(nn.Module):
+    """A 2-D convolution with two interchangeable implementations over the same params
+    (``kernel`` f32[k, k, C, F], ``bias`` f32[F]), so a checkpoint moves between them:
+
+    - ``"lax"``: ``lax.conv_general_dilated`` (fast on GPU);
+    - ``"patches"``: strided slices + one matmul. XLA's CPU backend runs a convolution's
+      gradient inside a ``while`` loop (every ``lax.scan`` of updates) 20-100x slower than
+      outside one; the matmul form has no such cliff.
+    - ``"auto"``: ``"patches"`` when the default backend is the CPU, else ``"lax"``.
+    """
+
+    features: int
+    kernel: int
+    stride: int
+    padding: str = "VALID"
+    impl: str = "auto"
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        k, s = self.kernel, self.stride
+        w = self.param(
+            "kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features)
+        )
+        b = self.param("bias", nn.initializers.zeros, (self.features,))
+        impl = self.impl
+        if impl == "auto":
+            impl = "patches" if jax.default_backend() == "cpu" else "lax"
+        if impl == "lax":
+            y = jax.lax.conv_general_dilated(
+                x, w, (s, s), self.padding, dimension_numbers=("NHWC", "HWIO", "NHWC")
+            )
+        elif impl == "patches":
+            if self.padding == "SAME":
+                pads = [(0, 0), _same_padding(x.shape[1], k, s), _same_padding(x.shape[2], k, s),
+                        (0, 0)]
+                x = jnp.pad(x, pads)
+            y = image_patches(x, k, s) @ w.reshape((-1, self.features))
+        else:
+            raise ValueError(f"unknown conv impl {impl!r}")
+        return y + b
+
+
 class ConvEncoder(nn.Module):
-    """Conv stack + linear + ReLU. Input ``[N, H, W, C]`` (uint8 pixels are scaled to [0, 1])."""
+    """Conv stack + linear + ReLU. Input ``[N, H, W, C]`` (uint8 pixels are scaled to [0, 1]);
+    output f32[N, feature_size]."""
 
     convs: ConvSpec
     feature_size: int
     relu_last: bool = True
+    padding: str = "VALID"
+    impl: str = "auto"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         if x.dtype == jnp.uint8:
             x = x.astype(jnp.float32) / 255.0
         for i, (features, kernel, stride) in enumerate(self.convs):
-            x = nn.Conv(features, (kernel, kernel), (stride, stride), padding="VALID")(x)
+            x = Conv2D(features, kernel, stride, self.padding, self.impl)(x)
             if i < len(self.convs) - 1 or self.relu_last:
                 x = nn.relu(x)
         x = x.reshape((x.shape[0], -1))
@@ -130,21 +217,33 @@ class ActorCritic(nn.Module):
         obs: dict of ``[N, ...]`` arrays; carry: f32[N, hidden_size]; start: bool[N], True where
         ``obs`` is the first observation of an episode (the carry is zeroed there first).
     Returns ``(carry f32[N, hidden], pi: distrax.Categorical over num_actions, value f32[N])``.
+
+    ``__call__`` is ``recur(encode(obs), carry, start)``; the two halves are separate methods so
+    that a loss over a stored sequence encodes all T * N observations in one batched call and
+    scans only the cheap recurrent part (on CPU a conv inside a scan is several times slower).
     """
 
     config: NetConfig
 
-    @nn.compact
-    def __call__(
-        self, obs: dict[str, jax.Array], carry: jax.Array, start: jax.Array
-    ) -> tuple[jax.Array, distrax.Categorical, jax.Array]:
+    def setup(self) -> None:
         cfg = self.config
-        parts = []
         spec = ENCODERS[cfg.encoder]
         if spec is not None:
-            convs, relu_last = spec
-            encoder = ConvEncoder(convs, cfg.feature_size, relu_last, name="encoder")
-            parts.append(encoder(obs[cfg.image_key]))
+            _, relu_last, padding = spec
+            self.conv = ConvEncoder(cfg.convs, cfg.feature_size, relu_last, padding, cfg.conv_impl)
+        else:
+            self.mlp = MLPEncoder(cfg.mlp_layers)
+        if cfg.recurrent:
+            self.gru = nn.GRUCell(cfg.hidden_size)
+        self.actor = nn.Dense(cfg.num_actions, kernel_init=nn.initializers.orthogonal(0.01))
+        self.critic = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))
+
+    def encode(self, obs: dict[str, jax.Array]) -> jax.Array:
+        """Observation dict ``[N, ...]`` -> features f32[N, F]."""
+        cfg = self.config
+        parts = []
+        if ENCODERS[cfg.encoder] is not None:
+            parts.append(self.conv(obs[cfg.image_key]))
         if cfg.polar_key is not None:
             parts.append(polar_embedding(obs[cfg.polar_key].astype(jnp.float32)))
         for key in cfg.vector_keys:
@@ -152,16 +251,25 @@ class ActorCritic(nn.Module):
             v = v.astype(jnp.float32) / 255.0 if v.dtype == jnp.uint8 else v.astype(jnp.float32)
             parts.append(v.reshape((v.shape[0], -1)))
         x = jnp.concatenate(parts, axis=-1)
-        if spec is None:
-            x = MLPEncoder(cfg.mlp_layers, name="encoder")(x)
-        if cfg.recurrent:
+        if ENCODERS[cfg.encoder] is None:
+            x = self.mlp(x)
+        return x
+
+    def recur(
+        self, x: jax.Array, carry: jax.Array, start: jax.Array
+    ) -> tuple[jax.Array, distrax.Categorical, jax.Array]:
+        """Features f32[N, F] -> (carry, pi, value), resetting the carry where ``start``."""
+        if self.config.recurrent:
             carry = jnp.where(start[:, None], jnp.zeros_like(carry), carry)
-            carry, x = nn.GRUCell(cfg.hidden_size, name="gru")(carry, x)
-        logits = nn.Dense(
-            cfg.num_actions, kernel_init=nn.initializers.orthogonal(0.01), name="actor"
-        )(x)
-        value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="critic")(x)
+            carry, x = self.gru(carry, x)
+        logits = self.actor(x)
+        value = self.critic(x)
         return carry, distrax.Categorical(logits=logits), value[:, 0]
+
+    def __call__(
+        self, obs: dict[str, jax.Array], carry: jax.Array, start: jax.Array
+    ) -> tuple[jax.Array, distrax.Categorical, jax.Array]:
+        return self.recur(self.encode(obs), carry, start)
 
     def initial_carry(self, batch: int) -> jax.Array:
         """Zero recurrent state f32[batch, hidden_size] (width 1 when not recurrent)."""

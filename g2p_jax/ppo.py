@@ -9,7 +9,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from g2p_jax.rollout import ApplyFn, Transition, unroll
+from g2p_jax.networks import ActorCritic
+from g2p_jax.rollout import Transition, unroll
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,12 +72,12 @@ def gae(
     return adv, adv + value
 
 
-def ppo_loss_fn(apply_fn: ApplyFn, cfg: PPOConfig, clip: jax.Array):
+def ppo_loss_fn(network: ActorCritic, cfg: PPOConfig, clip: jax.Array):
     """The clipped PPO objective over a minibatch ``(carry0, (transitions, adv, returns))``."""
 
     def loss_fn(params, minibatch):
         carry0, (tr, adv, returns) = minibatch
-        pi, value = unroll(apply_fn, params, tr.obs, tr.start, carry0)
+        pi, value = unroll(network, params, tr.obs, tr.start, carry0)
         log_prob = pi.log_prob(tr.action)
         ratio = jnp.exp(log_prob - tr.log_prob)
         if cfg.normalize_advantage:

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from g2p_envs.core import Env
+from g2p_jax.networks import ActorCritic
 
 # apply(params, obs[N, ...], carry[N, H], start bool[N]) -> (carry, pi, value f32[N])
 ApplyFn = Callable[..., tuple[jax.Array, distrax.Categorical, jax.Array]]
@@ -217,18 +218,24 @@ def episode_summary(transitions: Transition) -> dict[str, jax.Array]:
 
 
 def unroll(
-    apply_fn: ApplyFn, params: Any, obs: dict[str, jax.Array], start: jax.Array, carry: jax.Array
+    network: ActorCritic, params: Any, obs: dict[str, jax.Array], start: jax.Array,
+    carry: jax.Array,
 ) -> tuple[distrax.Categorical, jax.Array]:
     """Re-run a recurrent policy over a stored sequence (for the loss).
 
     obs: ``[T, n, ...]``; start: bool[T, n]; carry: f32[n, H] at the sequence's start.
+    All T * n observations are encoded in one batch; only the recurrent core is scanned.
     Returns pi with logits f32[T, n, num_actions] and values f32[T, n].
     """
+    steps, n = start.shape
+    flat = jax.tree.map(lambda x: x.reshape((steps * n,) + x.shape[2:]), obs)
+    features = network.apply(params, flat, method=ActorCritic.encode)
+    features = features.reshape((steps, n) + features.shape[1:])
 
     def body(carry, inputs):
-        o, s = inputs
-        carry, pi, value = apply_fn(params, o, carry, s)
+        x, s = inputs
+        carry, pi, value = network.apply(params, x, carry, s, method=ActorCritic.recur)
         return carry, (pi.logits, value)
 
-    _, (logits, values) = jax.lax.scan(body, carry, (obs, start))
+    _, (logits, values) = jax.lax.scan(body, carry, (features, start))
     return distrax.Categorical(logits=logits), values

@@ -211,7 +211,7 @@ class Trainer:
         batch = ppo_batch(tr, last_value, ppo)
         opt_state = set_learning_rate(state.opt_state, lr)
         params, opt_state, aux = sgd_epochs(
-            ppo_loss_fn(self.apply, ppo, clip), self.tx, state.params, opt_state,
+            ppo_loss_fn(self.network, ppo, clip), self.tx, state.params, opt_state,
             (runner0.carry, batch), key_sgd, ppo.num_epochs, ppo.num_minibatches,
         )
         metrics = {
@@ -236,7 +236,7 @@ class Trainer:
         batch = tr._replace(ep_done=None, ep_metrics=None)
         opt_state = set_learning_rate(state.opt_state, cfg.il.lr)
         params, opt_state, aux = sgd_epochs(
-            distill_loss_fn(self.apply), self.tx, state.params, opt_state, (runner0.carry, batch),
+            distill_loss_fn(self.network), self.tx, state.params, opt_state, (runner0.carry, batch),
             key_sgd, cfg.il.num_epochs, cfg.il.num_minibatches,
         )
         metrics = {
@@ -271,7 +271,7 @@ class Trainer:
             def run_chunk(state, env_params, teacher_params):
                 return self._scan_updates(kind, state, env_params, teacher_params, start, length, n)
 
-            self._chunks[name] = jax.jit(run_chunk, donate_argnums=0)
+            self._chunks[name] = jax.jit(run_chunk)
         return self._chunks[name]
 
     def enter_phase(self, state: TrainState, chunk_index: int) -> TrainState:

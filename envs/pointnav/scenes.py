@@ -16,9 +16,13 @@ from __future__ import annotations
 
 import colorsys
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import ndimage
+
+if TYPE_CHECKING:
+    from g2p_envs.pointnav.config import PointNavConfig
 
 # Materials of the ``solid`` grid: 0 free, 1 wall, 2.. obstacle colours.
 FREE = 0
@@ -159,8 +163,8 @@ def _cells(axis: int, s: int, e: int, a: int, b: int) -> tuple[slice, slice]:
     return (slice(s, e), slice(a, b)) if axis == 0 else (slice(a, b), slice(s, e))
 
 
-def generate_scene(rng: np.random.Generator, cfg) -> Scene:
-    """One random floorplan for ``cfg`` (a :class:`PointNavConfig`). Deterministic given rng."""
+def generate_scene(rng: np.random.Generator, cfg: PointNavConfig) -> Scene:
+    """One random floorplan for ``cfg``; deterministic given ``rng`` (retries until connected)."""
     for _ in range(100):
         scene = _try_generate(rng, cfg)
         if scene is not None:
@@ -168,7 +172,7 @@ def generate_scene(rng: np.random.Generator, cfg) -> Scene:
     raise RuntimeError("could not generate a connected floorplan; check the room settings")
 
 
-def _try_generate(rng: np.random.Generator, cfg) -> Scene | None:
+def _try_generate(rng: np.random.Generator, cfg: PointNavConfig) -> Scene | None:
     n = cfg.map_cells
     c = cfg.cell_m
     wall_out = max(1, int(round(0.2 / c)))

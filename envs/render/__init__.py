@@ -1,0 +1,1 @@
+"""Shared jittable renderers (first-person ray caster; top-down rasteriser)."""

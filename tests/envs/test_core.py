@@ -18,8 +18,9 @@ from g2p_envs.core import (
 
 def _ts(success, progress, indep, time_frac):
     parts = RewardParts(jnp.array([success]), jnp.array([progress]), jnp.array([indep]))
-    return TimeStep(parts, jnp.asarray(False), jnp.asarray(False), jnp.asarray(time_frac), {},
-                    jnp.zeros(1))
+    return TimeStep(
+        parts, jnp.asarray(False), jnp.asarray(False), jnp.asarray(time_frac), {}, jnp.zeros(1)
+    )
 
 
 def test_reward_structures_follow_the_papers_equations():

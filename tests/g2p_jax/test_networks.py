@@ -1,9 +1,10 @@
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
-from g2p_jax.networks import ActorCritic, NetConfig, init_params
+from g2p_jax.networks import ActorCritic, Conv2D, NetConfig, init_params
 
 
 @pytest.mark.parametrize(
@@ -50,3 +51,14 @@ def test_bad_configs_raise():
 def test_config_round_trips_through_dict():
     cfg = NetConfig(encoder="mlp", num_actions=5, vector_keys=("a", "b"), mlp_layers=(8, 8))
     assert NetConfig.from_dict(cfg.to_dict()) == cfg
+
+
+@pytest.mark.parametrize("padding", ["VALID", "SAME"])
+@pytest.mark.parametrize("kernel, stride, size", [(8, 4, 36), (3, 2, 16), (4, 2, 13), (3, 1, 7)])
+def test_patch_convolution_equals_lax_convolution(padding, kernel, stride, size):
+    x = jax.random.normal(jax.random.PRNGKey(0), (3, size, size + 2, 5))
+    lax_conv = Conv2D(7, kernel, stride, padding, impl="lax")
+    params = lax_conv.init(jax.random.PRNGKey(1), x)
+    patch_conv = Conv2D(7, kernel, stride, padding, impl="patches")
+    np.testing.assert_allclose(patch_conv.apply(params, x), lax_conv.apply(params, x),
+                               rtol=1e-4, atol=1e-4)

@@ -1,0 +1,202 @@
+"""PointGoal navigation: the grid expert, DirectPix, GridToPix, GridToPix->DirectPix and the
+shortest-path imitation baseline, evaluated on the 994 fixed val episodes.
+
+    python experiments/pointnav.py                      # cpu-small, terminal rewards, main routines
+    python experiments/pointnav.py --routine all --reward shaped
+    python experiments/pointnav.py --routine gridtopix --teacher runs/.../expert
+
+Writes under ``results/pointnav/<preset>/<reward>/``: ``<routine>.metrics.jsonl``,
+``<routine>.config.json``, ``learning_curves.png`` and ``summary.json``
+(``{"device", "command", "routines": {routine: {"@10%": {"spl", "success"}, "@100%": ...}}}``).
+Checkpoints go to ``runs/pointnav/<preset>/<reward>/<routine>/`` (not committed); an
+interrupted run resumes from there when started again with the same arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import shlex
+import shutil
+import sys
+import time
+
+import jax
+
+from g2p_envs.core import wrap_for_training
+from g2p_envs.pointnav import PRESETS, REWARD_STRUCTURES, PointNav
+from g2p_jax.checkpoint import load_policy
+from g2p_jax.distill import ILConfig
+from g2p_jax.networks import NetConfig
+from g2p_jax.plots import plot_learning_curves
+from g2p_jax.ppo import PPOConfig
+from g2p_jax.rollout import oracle_teacher, policy_teacher
+from g2p_jax.routines import NEEDS_TEACHER, ROUTINES, TrainConfig
+from g2p_jax.runner import run
+
+# Routine groups accepted by --routine besides the single routines.
+GROUPS = {
+    "main": ("expert", "gridtopix", "directpix"),
+    "all": ("expert", "gridtopix", "gridtopix_then_directpix", "directpix", "shortest_path_il"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainPreset:
+    """Learning-side sizes of a preset (the world's sizes are the env's PointNavConfig)."""
+
+    steps: int  # budget of the pixel routines
+    expert_steps: int  # the expert trains until it saturates
+    num_envs: int
+    rollout_len: int
+    hidden_size: int
+    feature_size: int
+    num_minibatches: int
+    il_epochs: int
+
+
+TRAIN_PRESETS = {
+    "cpu-small": TrainPreset(steps=1_500_000, expert_steps=3_000_000, num_envs=32,
+                             rollout_len=128, hidden_size=128, feature_size=256,
+                             num_minibatches=2, il_epochs=2),
+    # The paper's sizes: SimpleCNN/GRU 512 and 50M steps per routine.
+    "paper": TrainPreset(steps=50_000_000, expert_steps=50_000_000, num_envs=1024,
+                         rollout_len=128, hidden_size=512, feature_size=512,
+                         num_minibatches=4, il_epochs=2),
+    # Seconds-long runs for smoke tests.
+    "test": TrainPreset(steps=4096, expert_steps=4096, num_envs=8, rollout_len=16,
+                        hidden_size=16, feature_size=16, num_minibatches=2, il_epochs=1),
+}
+
+VIEWS = {"expert": "grid"}  # every other routine's learner sees pixels
+
+
+def net_config(view: str, preset: TrainPreset) -> NetConfig:
+    if view == "grid":
+        return NetConfig(encoder="grid_cnn", num_actions=4, image_key="map", polar_key="goal",
+                         hidden_size=preset.hidden_size, feature_size=preset.feature_size)
+    return NetConfig(encoder="simple_cnn", num_actions=4, image_key="rgb", polar_key="goal",
+                     hidden_size=preset.hidden_size, feature_size=preset.feature_size)
+
+
+def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int) -> TrainConfig:
+    view = VIEWS.get(routine, "pixels")
+    budget = steps or (preset.expert_steps if routine == "expert" else preset.steps)
+    return TrainConfig(
+        routine=routine,
+        total_steps=budget,
+        view=view,
+        net=net_config(view, preset),
+        num_envs=preset.num_envs,
+        rollout_len=preset.rollout_len,
+        ppo=PPOConfig(num_minibatches=preset.num_minibatches),
+        il=ILConfig(num_minibatches=preset.num_minibatches, num_epochs=preset.il_epochs),
+        seed=seed,
+    )
+
+
+def device_name() -> str:
+    dev = jax.devices()[0]
+    if dev.platform == "cpu":
+        return f"cpu ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
+    return f"{dev.platform} {dev.device_kind}"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--routine", default="main", choices=ROUTINES + tuple(GROUPS),
+                   help="one routine, or 'main' (expert, gridtopix, directpix) or 'all'")
+    p.add_argument("--reward", default="terminal", choices=sorted(REWARD_STRUCTURES))
+    p.add_argument("--preset", default="cpu-small", choices=sorted(TRAIN_PRESETS))
+    p.add_argument("--steps", type=int, default=None,
+                   help="environment-step budget of every routine run (default: the preset's)")
+    p.add_argument("--seed", type=int, default=0, help="training seed (scenes are fixed)")
+    p.add_argument("--teacher", default=None,
+                   help="run dir or checkpoint of a grid expert (default: this preset's expert)")
+    p.add_argument("--results", default="results", help="root of the committed outputs")
+    p.add_argument("--runs", default="runs", help="root of checkpoints (not committed)")
+    p.add_argument("--fresh", action="store_true", help="discard checkpoints instead of resuming")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    args = p.parse_args(argv)
+    if args.steps is not None and args.steps <= 0:
+        p.error("--steps must be positive")
+    if args.teacher is not None and not os.path.exists(args.teacher):
+        p.error(f"--teacher {args.teacher} does not exist")
+    return args
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0]] + list(
+        sys.argv[1:] if argv is None else argv))
+    routines = GROUPS.get(args.routine, (args.routine,))
+    preset = TRAIN_PRESETS[args.preset]
+    results_dir = os.path.join(args.results, "pointnav", args.preset, args.reward)
+    runs_dir = os.path.join(args.runs, "pointnav", args.preset, args.reward)
+    os.makedirs(results_dir, exist_ok=True)
+
+    t0 = time.perf_counter()
+    task = PointNav(PRESETS[args.preset])
+    env = wrap_for_training(task, REWARD_STRUCTURES[args.reward])
+    env_params = task.default_params
+    print(f"built {args.preset} PointNav in {time.perf_counter() - t0:.1f}s on {device_name()}",
+          file=sys.stderr)
+
+    summary_path = os.path.join(results_dir, "summary.json")
+    summary = {"routines": {}}
+    if os.path.exists(summary_path):
+        with open(summary_path) as f:
+            summary = json.load(f)
+    summary.update(device=device_name(), command=command, jax=jax.__version__)
+
+    for routine in routines:
+        cfg = train_config(routine, preset, args.steps, args.seed)
+        run_dir = os.path.join(runs_dir, routine)
+        if args.fresh and os.path.isdir(run_dir):
+            shutil.rmtree(run_dir)
+        teacher = None
+        teacher_path = None
+        if routine in NEEDS_TEACHER:
+            teacher_path = args.teacher or os.path.join(runs_dir, "expert")
+            if not os.path.exists(teacher_path):
+                raise SystemExit(f"{routine} needs a grid expert: run --routine expert first or "
+                                 "pass --teacher PATH")
+            policy = load_policy(teacher_path)
+            teacher = policy_teacher(env, policy.view, policy.network.apply, policy.params,
+                                     policy.initial_carry(1).shape[-1])
+        elif routine == "shortest_path_il":
+            teacher = oracle_teacher(env, task.num_actions)
+        t_run = time.perf_counter()
+        evals = run(cfg, env, env_params, run_dir, teacher=teacher,
+                    run_info={"teacher": teacher_path, "preset": args.preset,
+                              "reward": args.reward},
+                    progress=not args.no_progress)
+        seconds = time.perf_counter() - t_run
+        for name in ("metrics.jsonl", "config.json"):
+            shutil.copy(os.path.join(run_dir, name),
+                        os.path.join(results_dir, f"{routine}.{name}"))
+        summary["routines"][routine] = {
+            **{label: {"spl": ev["spl"], "success": ev["success"]}
+               for label, ev in evals.items() if label in ("@10%", "@100%")},
+            "evals": evals,
+            "env_steps": cfg.num_updates * cfg.steps_per_update,
+            "wall_seconds": seconds,
+            "device": device_name(),
+            "command": command,
+            "teacher": teacher_path,
+        }
+        with open(summary_path, "w") as f:
+            json.dump(summary, f, indent=2)
+        final = evals.get("@100%", {})
+        print(f"{routine}: val SPL {final.get('spl', float('nan')):.3f} success "
+              f"{final.get('success', float('nan')):.3f} ({seconds:.0f}s)", file=sys.stderr)
+        plot_learning_curves(results_dir, os.path.join(results_dir, "learning_curves.png"),
+                             title=f"PointNav {args.preset}, {args.reward} reward")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

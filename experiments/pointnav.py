@@ -31,7 +31,6 @@ from g2p_envs.pointnav import PRESETS, REWARD_STRUCTURES, PointNav
 from g2p_jax.checkpoint import load_policy
 from g2p_jax.distill import ILConfig
 from g2p_jax.networks import NetConfig
-from g2p_jax.plots import plot_learning_curves
 from g2p_jax.ppo import PPOConfig
 from g2p_jax.rollout import oracle_teacher, policy_teacher
 from g2p_jax.routines import NEEDS_TEACHER, ROUTINES, TrainConfig
@@ -56,30 +55,43 @@ class TrainPreset:
     feature_size: int
     num_minibatches: int
     il_epochs: int
+    # Initial log-prior over (STOP, FORWARD, LEFT, RIGHT) of the RL learners; None = uniform.
+    action_bias: tuple[float, ...] | None = None
+    grid_conv_widths: tuple[int, ...] | None = None  # None: the paper's widths
+    pixel_conv_widths: tuple[int, ...] | None = None
+    eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
 
 
 TRAIN_PRESETS = {
-    "cpu-small": TrainPreset(steps=1_500_000, expert_steps=3_000_000, num_envs=32,
+    # Half-width convs and a 128-wide GRU; three evaluations (a pixel evaluation of 994
+    # episodes costs minutes on 2 cores).
+    "cpu-small": TrainPreset(steps=750_000, expert_steps=4_000_000, num_envs=32,
                              rollout_len=128, hidden_size=128, feature_size=256,
-                             num_minibatches=2, il_epochs=2),
+                             num_minibatches=2, il_epochs=1, grid_conv_widths=(16, 32, 32, 32),
+                             pixel_conv_widths=(16, 32, 16), eval_fracs=(0.1, 0.5, 1.0),
+                             action_bias=(-3.0, 0.0, 0.0, 0.0)),
     # The paper's sizes: SimpleCNN/GRU 512 and 50M steps per routine.
     "paper": TrainPreset(steps=50_000_000, expert_steps=50_000_000, num_envs=1024,
                          rollout_len=128, hidden_size=512, feature_size=512,
                          num_minibatches=4, il_epochs=2),
     # Seconds-long runs for smoke tests.
     "test": TrainPreset(steps=4096, expert_steps=4096, num_envs=8, rollout_len=16,
-                        hidden_size=16, feature_size=16, num_minibatches=2, il_epochs=1),
+                        hidden_size=16, feature_size=16, num_minibatches=2, il_epochs=1,
+                        grid_conv_widths=(8, 8, 8, 8), pixel_conv_widths=(8, 8, 8),
+                        eval_fracs=(0.1, 1.0)),
 }
 
 VIEWS = {"expert": "grid"}  # every other routine's learner sees pixels
 
 
 def net_config(view: str, preset: TrainPreset) -> NetConfig:
+    common = dict(num_actions=4, polar_key="goal", hidden_size=preset.hidden_size,
+                  feature_size=preset.feature_size, action_bias=preset.action_bias)
     if view == "grid":
-        return NetConfig(encoder="grid_cnn", num_actions=4, image_key="map", polar_key="goal",
-                         hidden_size=preset.hidden_size, feature_size=preset.feature_size)
-    return NetConfig(encoder="simple_cnn", num_actions=4, image_key="rgb", polar_key="goal",
-                     hidden_size=preset.hidden_size, feature_size=preset.feature_size)
+        return NetConfig(encoder="grid_cnn", image_key="map", conv_widths=preset.grid_conv_widths,
+                         **common)
+    return NetConfig(encoder="simple_cnn", image_key="rgb", conv_widths=preset.pixel_conv_widths,
+                     **common)
 
 
 def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int) -> TrainConfig:
@@ -94,6 +106,7 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
         rollout_len=preset.rollout_len,
         ppo=PPOConfig(num_minibatches=preset.num_minibatches),
         il=ILConfig(num_minibatches=preset.num_minibatches, num_epochs=preset.il_epochs),
+        eval_fracs=preset.eval_fracs,
         seed=seed,
     )
 
@@ -130,8 +143,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
-    command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0]] + list(
-        sys.argv[1:] if argv is None else argv))
+    given = sys.argv[1:] if argv is None else argv
+    command = " ".join(["python", "experiments/pointnav.py"] + [shlex.quote(a) for a in given])
     routines = GROUPS.get(args.routine, (args.routine,))
     preset = TRAIN_PRESETS[args.preset]
     results_dir = os.path.join(args.results, "pointnav", args.preset, args.reward)
@@ -193,8 +206,13 @@ def main(argv: list[str] | None = None) -> dict:
         final = evals.get("@100%", {})
         print(f"{routine}: val SPL {final.get('spl', float('nan')):.3f} success "
               f"{final.get('success', float('nan')):.3f} ({seconds:.0f}s)", file=sys.stderr)
-        plot_learning_curves(results_dir, os.path.join(results_dir, "learning_curves.png"),
-                             title=f"PointNav {args.preset}, {args.reward} reward")
+        try:
+            from g2p_jax.plots import plot_learning_curves
+        except ImportError as err:  # e.g. a bare GPU image without matplotlib
+            print(f"no learning-curve plot: {err}", file=sys.stderr)
+        else:
+            plot_learning_curves(results_dir, os.path.join(results_dir, "learning_curves.png"),
+                                 title=f"PointNav {args.preset}, {args.reward} reward")
     return summary
 
 

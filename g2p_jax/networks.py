@@ -10,6 +10,7 @@ means.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Sequence
 
 import distrax
@@ -61,7 +62,9 @@ class NetConfig:
         hidden_size: GRU width (ignored when not recurrent).
         mlp_layers: widths of the mlp encoder's linear layers.
         recurrent: whether a GRU sits between encoder and heads.
-        conv_impl: "auto", "lax" or "patches" (see :class:`Conv2D`; same params either way).
+        conv_impl: "auto", "lax", "patches" or "hybrid" (see :class:`Conv2D`; same params).
+        action_bias: initial bias of the actor's logits (one per action), i.e. the initial
+            policy's log-prior over actions; ``None`` for zeros (a uniform initial policy).
     """
 
     encoder: str
@@ -75,6 +78,7 @@ class NetConfig:
     mlp_layers: tuple[int, ...] = (64, 64, 64)
     recurrent: bool = True
     conv_impl: str = "auto"
+    action_bias: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -83,6 +87,8 @@ class NetConfig:
             raise ValueError(f"encoder {self.encoder!r} needs an image_key")
         if self.num_actions < 1:
             raise ValueError("num_actions must be positive")
+        if self.action_bias is not None and len(self.action_bias) != self.num_actions:
+            raise ValueError("action_bias needs one value per action")
         spec = ENCODERS[self.encoder]
         if self.conv_widths is not None and (spec is None or len(self.conv_widths) != len(spec[0])):
             raise ValueError(
@@ -106,8 +112,9 @@ class NetConfig:
         d = dict(d)
         d["vector_keys"] = tuple(d.get("vector_keys", ()))
         d["mlp_layers"] = tuple(d.get("mlp_layers", (64, 64, 64)))
-        if d.get("conv_widths") is not None:
-            d["conv_widths"] = tuple(d["conv_widths"])
+        for key in ("conv_widths", "action_bias"):
+            if d.get(key) is not None:
+                d[key] = tuple(d[key])
         return cls(**d)
 
 
@@ -130,15 +137,55 @@ def image_patches(x: jax.Array, kernel: int, stride: int) -> jax.Array:
     return jnp.concatenate(cols, axis=-1)
 
 
-class Conv2D(nn.Module):
-    """A 2-D convolution with two interchangeable implementations over the same params
-    (``kernel`` f32[k, k, C, F], ``bias`` f32[F]), so a checkpoint moves between them:
+def _pad_same(x: jax.Array, kernel: int, stride: int) -> jax.Array:
+    pads = [(0, 0), _same_padding(x.shape[1], kernel, stride),
+            _same_padding(x.shape[2], kernel, stride), (0, 0)]
+    return jnp.pad(x, pads)
 
-    - ``"lax"``: ``lax.conv_general_dilated`` (fast on GPU);
-    - ``"patches"``: strided slices + one matmul. XLA's CPU backend runs a convolution's
-      gradient inside a ``while`` loop (every ``lax.scan`` of updates) 20-100x slower than
-      outside one; the matmul form has no such cliff.
-    - ``"auto"``: ``"patches"`` when the default backend is the CPU, else ``"lax"``.
+
+def _lax_conv(x: jax.Array, w: jax.Array, stride: int, padding: str) -> jax.Array:
+    return jax.lax.conv_general_dilated(
+        x, w, (stride, stride), padding, dimension_numbers=("NHWC", "HWIO", "NHWC")
+    )
+
+
+def _patch_conv(x: jax.Array, w: jax.Array, stride: int, padding: str) -> jax.Array:
+    if padding == "SAME":
+        x = _pad_same(x, w.shape[0], stride)
+    return image_patches(x, w.shape[0], stride) @ w.reshape((-1, w.shape[-1]))
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _hybrid_conv(x: jax.Array, w: jax.Array, stride: int, padding: str) -> jax.Array:
+    return _lax_conv(x, w, stride, padding)
+
+
+def _hybrid_fwd(x, w, stride, padding):
+    return _lax_conv(x, w, stride, padding), (x, w)
+
+
+def _hybrid_bwd(stride, padding, residuals, g):
+    x, w = residuals
+    _, vjp = jax.vjp(lambda x, w: _patch_conv(x, w, stride, padding), x, w)
+    return vjp(g)
+
+
+_hybrid_conv.defvjp(_hybrid_fwd, _hybrid_bwd)
+
+CONV_IMPLS = {"lax": _lax_conv, "patches": _patch_conv, "hybrid": _hybrid_conv}
+
+
+class Conv2D(nn.Module):
+    """A 2-D convolution (params ``kernel`` f32[k, k, C, F], ``bias`` f32[F]) with
+    interchangeable implementations over the same params, so a checkpoint moves between them:
+
+    - ``"lax"``: ``lax.conv_general_dilated`` forward and backward (best on GPU);
+    - ``"patches"``: strided slices + one matmul;
+    - ``"hybrid"``: ``lax`` forward, the patch form's gradient. XLA's CPU backend runs a
+      convolution's gradient inside a ``while`` loop (every ``lax.scan`` of updates) 20-100x
+      slower than outside one, while its forward conv is fine; the matmul-form gradient has no
+      such cliff;
+    - ``"auto"``: ``"hybrid"`` when the default backend is the CPU, else ``"lax"``.
     """
 
     features: int
@@ -149,27 +196,17 @@ class Conv2D(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        k, s = self.kernel, self.stride
+        k = self.kernel
         w = self.param(
             "kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features)
         )
         b = self.param("bias", nn.initializers.zeros, (self.features,))
         impl = self.impl
         if impl == "auto":
-            impl = "patches" if jax.default_backend() == "cpu" else "lax"
-        if impl == "lax":
-            y = jax.lax.conv_general_dilated(
-                x, w, (s, s), self.padding, dimension_numbers=("NHWC", "HWIO", "NHWC")
-            )
-        elif impl == "patches":
-            if self.padding == "SAME":
-                pads = [(0, 0), _same_padding(x.shape[1], k, s), _same_padding(x.shape[2], k, s),
-                        (0, 0)]
-                x = jnp.pad(x, pads)
-            y = image_patches(x, k, s) @ w.reshape((-1, self.features))
-        else:
-            raise ValueError(f"unknown conv impl {impl!r}")
-        return y + b
+            impl = "hybrid" if jax.default_backend() == "cpu" else "lax"
+        if impl not in CONV_IMPLS:
+            raise ValueError(f"unknown conv impl {impl!r}; choose from {sorted(CONV_IMPLS)}")
+        return CONV_IMPLS[impl](x, w, self.stride, self.padding) + b
 
 
 class ConvEncoder(nn.Module):
@@ -235,7 +272,12 @@ class ActorCritic(nn.Module):
             self.mlp = MLPEncoder(cfg.mlp_layers)
         if cfg.recurrent:
             self.gru = nn.GRUCell(cfg.hidden_size)
-        self.actor = nn.Dense(cfg.num_actions, kernel_init=nn.initializers.orthogonal(0.01))
+        bias = cfg.action_bias or (0.0,) * cfg.num_actions
+        self.actor = nn.Dense(
+            cfg.num_actions,
+            kernel_init=nn.initializers.orthogonal(0.01),
+            bias_init=lambda *_: jnp.asarray(bias, jnp.float32),
+        )
         self.critic = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))
 
     def encode(self, obs: dict[str, jax.Array]) -> jax.Array:

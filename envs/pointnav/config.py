@@ -95,17 +95,22 @@ REWARD_STRUCTURES: dict[str, RewardStructure] = {
 PRESETS: dict[str, PointNavConfig] = {
     # Small world: an agent trains in minutes on 2 CPU cores.
     "cpu-small": PointNavConfig(
-        map_size_m=8.0,
-        min_rooms=2,
-        max_rooms=4,
-        min_room_m=1.8,
-        max_obstacles_per_room=2,
+        # 5 m floorplans of 1-3 rooms: geodesic start-goal distances of 1 to about 7 m, so that
+        # an expert learns from terminal rewards inside a CPU budget (with 8 m maps and 2-4
+        # rooms a uniform-init expert had 0.02% training success after 1.2M steps).
+        map_size_m=5.0,
+        min_rooms=1,
+        max_rooms=3,
+        min_room_m=1.5,
+        max_obstacles_per_room=1,
         num_train_scenes=100,
         train_goals_per_scene=8,
         train_starts_per_goal=4,
-        image_size=64,
-        grid_size=32,
-        grid_cell_m=0.2,
+        # Sized for 2 CPU cores: a 48x48 camera (SimpleCNN needs >= 36) and a 16x16 egocentric
+        # map at 0.3 m (4.8 m ahead, 2.4 m to each side); the goal sensor covers the rest.
+        image_size=48,
+        grid_size=16,
+        grid_cell_m=0.3,
     ),
     # The paper's sizes: 256x256 RGB, a 100x100 egocentric map at 0.1 m, house-sized floorplans.
     "paper": PointNavConfig(

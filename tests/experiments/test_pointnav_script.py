@@ -1,0 +1,37 @@
+"""Smoke run of experiments/pointnav.py on the tiny ``test`` preset: every routine trains,
+is evaluated on the 994 fixed val episodes, and lands in summary.json with a plot."""
+
+import json
+import os
+import sys
+
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "experiments"))
+import pointnav  # noqa: E402
+
+
+def test_every_routine_runs_and_is_summarised(tmp_path):
+    results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
+    args = ["--preset", "test", "--routine", "all", "--results", results, "--runs", runs,
+            "--no-progress"]
+    summary = pointnav.main(args)
+    out = os.path.join(results, "pointnav", "test", "terminal")
+    with open(os.path.join(out, "summary.json")) as f:
+        on_disk = json.load(f)
+    assert on_disk["routines"].keys() == summary["routines"].keys() == set(pointnav.GROUPS["all"])
+    assert "device" in on_disk and "pointnav.py" in on_disk["command"]
+    for routine, entry in on_disk["routines"].items():
+        for label in ("@10%", "@100%"):
+            assert 0.0 <= entry[label]["spl"] <= entry[label]["success"] <= 1.0, routine
+        assert os.path.exists(os.path.join(out, f"{routine}.metrics.jsonl"))
+    assert on_disk["routines"]["gridtopix"]["teacher"].endswith("expert")
+    assert os.path.getsize(os.path.join(out, "learning_curves.png")) > 10_000
+
+
+def test_bad_arguments_are_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        pointnav.main(["--steps", "-5"])
+    with pytest.raises(SystemExit):
+        pointnav.main(["--routine", "gridtopix", "--teacher", str(tmp_path / "missing")])
+    assert "does not exist" in capsys.readouterr().err

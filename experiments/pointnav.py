@@ -55,6 +55,7 @@ class TrainPreset:
     feature_size: int
     num_minibatches: int
     il_epochs: int
+    il_lr: float = 2.5e-4
     # Initial log-prior over (STOP, FORWARD, LEFT, RIGHT) of the RL learners; None = uniform.
     action_bias: tuple[float, ...] | None = None
     grid_conv_widths: tuple[int, ...] | None = None  # None: the paper's widths
@@ -67,7 +68,8 @@ TRAIN_PRESETS = {
     # episodes costs minutes on 2 cores).
     "cpu-small": TrainPreset(steps=750_000, expert_steps=4_000_000, num_envs=32,
                              rollout_len=128, hidden_size=128, feature_size=256,
-                             num_minibatches=2, il_epochs=1, grid_conv_widths=(16, 32, 32, 32),
+                             num_minibatches=2, il_epochs=2, il_lr=1e-3,
+                             grid_conv_widths=(16, 32, 32, 32),
                              pixel_conv_widths=(16, 32, 16), eval_fracs=(0.1, 0.5, 1.0),
                              action_bias=(-3.0, 0.0, 0.0, 0.0)),
     # The paper's sizes: SimpleCNN/GRU 512 and 50M steps per routine.
@@ -105,7 +107,8 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
         num_envs=preset.num_envs,
         rollout_len=preset.rollout_len,
         ppo=PPOConfig(num_minibatches=preset.num_minibatches),
-        il=ILConfig(num_minibatches=preset.num_minibatches, num_epochs=preset.il_epochs),
+        il=ILConfig(num_minibatches=preset.num_minibatches, num_epochs=preset.il_epochs,
+                    lr=preset.il_lr),
         eval_fracs=preset.eval_fracs,
         seed=seed,
     )
@@ -116,6 +119,42 @@ def device_name() -> str:
     if dev.platform == "cpu":
         return f"cpu ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
     return f"{dev.platform} {dev.device_kind}"
+
+
+PAPER = {  # the paper's tables 1 and 2 (PointNav, SPL and success in %, @10% / @100%)
+    ("terminal", "directpix"): "0.0 / 0.1 | 0.0 / 0.2",
+    ("terminal", "gridtopix"): "45.4 / 63.8 | 63.5 / 81.8",
+    ("terminal", "gridtopix_then_directpix"): "44.6 / 59.7 | 62.1 / 77.7",
+    ("terminal", "expert"): "78.8 | 94.2",
+    ("terminal", "shortest_path_il"): "30.1 / 68.7 | 35.5 / 76.7",
+    ("shaped", "directpix"): "35.9 / 54.7 | 60.5 / 79.0",
+    ("shaped", "gridtopix"): "57.6 / 69.0 | 77.5 / 86.4",
+    ("shaped", "gridtopix_then_directpix"): "53.6 / 69.1 | 71.9 / 84.9",
+    ("shaped", "expert"): "85.3 | 97.5",
+    ("shaped", "shortest_path_il"): "30.1 / 68.7 | 35.5 / 76.7",
+}
+
+
+def summary_table(summary: dict, reward: str) -> str:
+    """Markdown table of a summary (ours x100 like the paper's) beside the paper's numbers."""
+    lines = [
+        "| routine | SPL @10% / @100% | Success @10% / @100% | env steps | wall time | "
+        "paper: SPL | paper: Success |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for routine in GROUPS["all"]:
+        entry = summary["routines"].get(routine)
+        if entry is None:
+            continue
+
+        def pair(metric, entry=entry):
+            vals = [entry.get(k, {}).get(metric) for k in ("@10%", "@100%")]
+            return " / ".join("-" if v is None else f"{100 * v:.1f}" for v in vals)
+        paper = PAPER.get((reward, routine), "- | -")
+        lines.append(f"| {routine} | {pair('spl')} | {pair('success')} | "
+                     f"{entry['env_steps'] / 1e6:.2f}M | {entry['wall_seconds'] / 60:.1f} min | "
+                     f"{paper} |")
+    return "\n".join(lines) + "\n"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -203,6 +242,10 @@ def main(argv: list[str] | None = None) -> dict:
         }
         with open(summary_path, "w") as f:
             json.dump(summary, f, indent=2)
+        with open(os.path.join(results_dir, "table.md"), "w") as f:
+            f.write(f"PointNav, {args.preset} preset, {args.reward} reward, {summary['device']}; "
+                    "ours on our procedural val scenes, the paper's on Gibson val (x100).\n\n")
+            f.write(summary_table(summary, args.reward))
         final = evals.get("@100%", {})
         print(f"{routine}: val SPL {final.get('spl', float('nan')):.3f} success "
               f"{final.get('success', float('nan')):.3f} ({seconds:.0f}s)", file=sys.stderr)

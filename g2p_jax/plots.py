@@ -30,6 +30,7 @@ def plot_learning_curves(results_dir: str, out_path: str, title: str = "",
     """One panel per metric: validation evaluations (markers) and training-episode means
     (thin lines) against environment steps, one colour per routine. Returns ``out_path``."""
     files = sorted(glob.glob(os.path.join(results_dir, "*.metrics.jsonl")))
+    budgets = []
     fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 4), squeeze=False)
     for path in files:
         routine = os.path.basename(path)[: -len(".metrics.jsonl")]
@@ -37,6 +38,8 @@ def plot_learning_curves(results_dir: str, out_path: str, title: str = "",
         colour = COLOURS.get(routine)
         train = [r for r in records if r["kind"] == "train"]
         evals = [r for r in records if r["kind"] == "eval"]
+        if train:
+            budgets.append(train[-1]["env_steps"])
         for ax, metric in zip(axes[0], metrics, strict=True):
             xs = [r["env_steps"] for r in train if f"train_{metric}" in r]
             ys = [r[f"train_{metric}"] for r in train if f"train_{metric}" in r]
@@ -44,8 +47,13 @@ def plot_learning_curves(results_dir: str, out_path: str, title: str = "",
             ex = [r["env_steps"] for r in evals if metric in r]
             ey = [r[metric] for r in evals if metric in r]
             ax.plot(ex, ey, "o-", color=colour, label=routine, linewidth=2)
+    # The expert may train for many times the pixel routines' budget; a log axis keeps both
+    # readable.
+    log_x = len(budgets) > 1 and max(budgets) > 3 * min(budgets)
     for ax, metric in zip(axes[0], metrics, strict=True):
-        ax.set_xlabel("environment steps")
+        if log_x:
+            ax.set_xscale("log")
+        ax.set_xlabel("environment steps" + (" (log scale)" if log_x else ""))
         ax.set_ylabel(f"{metric} (val: markers, train episodes: faint)")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)

@@ -94,7 +94,8 @@ def run(
         state, stored, _ = checkpoint.restore(ckpt_dir, state, step)
         if stored["train"] != json.loads(json.dumps(config.to_dict())):
             raise ValueError(
-                f"{out_dir} holds a run with another config; pass a fresh --out or delete it"
+                f"{out_dir} holds a run with another config; delete it (the experiment "
+                "scripts' --fresh) or write elsewhere"
             )
         first_chunk = step
         records = [r for r in _read_jsonl(log_path) if r["chunk"] < first_chunk]

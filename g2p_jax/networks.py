@@ -1,7 +1,7 @@
 """Encoders, recurrent core and actor-critic heads.
 
 Every policy is a :class:`ActorCritic` built from a :class:`NetConfig` (a frozen, JSON-serialisable
-dataclass, so checkpoints can rebuild the network with :func:`make_network`). Inputs are flat over
+dataclass, so checkpoints can rebuild the network as ``ActorCritic(config)``). Inputs are flat over
 the batch: an observation dict whose leaves are ``[N, ...]`` with ``N = num_envs * num_agents``;
 the rollout code folds the agent axis into the batch, which is what parameter sharing across agents
 means.
@@ -17,7 +17,6 @@ import distrax
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 # (features, kernel, stride) per conv layer.
 ConvSpec = Sequence[tuple[int, int, int]]
@@ -319,10 +318,6 @@ class ActorCritic(nn.Module):
         return jnp.zeros((batch, width), jnp.float32)
 
 
-def make_network(config: NetConfig) -> ActorCritic:
-    return ActorCritic(config)
-
-
 def init_params(
     network: ActorCritic, key: jax.Array, obs_spec: dict[str, jax.ShapeDtypeStruct]
 ) -> dict:
@@ -331,7 +326,3 @@ def init_params(
     n = next(iter(dummy.values())).shape[0]
     carry = network.initial_carry(n)
     return network.init(key, dummy, carry, jnp.ones((n,), bool))
-
-
-def num_params(params: dict) -> int:
-    return int(sum(np.prod(x.shape) for x in jax.tree.leaves(params)))

@@ -159,9 +159,3 @@ def run(
         bar.set_postfix({k: f"{v:.3f}" for k, v in shown.items()}, refresh=False)
     bar.close()
     return results
-
-
-def evaluations(out_dir: str) -> list[dict]:
-    """The eval records of a run's metrics.jsonl."""
-    return [r for r in _read_jsonl(os.path.join(out_dir, "metrics.jsonl")) if r["kind"] == "eval"]
-

@@ -31,6 +31,7 @@ from g2p_envs.pointnav import PRESETS, REWARD_STRUCTURES, PointNav
 from g2p_jax.checkpoint import load_policy
 from g2p_jax.distill import ILConfig
 from g2p_jax.networks import NetConfig
+from g2p_jax.parallel import make_mesh
 from g2p_jax.ppo import PPOConfig
 from g2p_jax.rollout import oracle_teacher, policy_teacher
 from g2p_jax.routines import NEEDS_TEACHER, ROUTINES, TrainConfig
@@ -56,6 +57,7 @@ class TrainPreset:
     num_minibatches: int
     il_epochs: int
     il_lr: float = 2.5e-4
+    il_minibatches: int | None = None  # None: num_minibatches
     # Initial log-prior over (STOP, FORWARD, LEFT, RIGHT) of the RL learners; None = uniform.
     action_bias: tuple[float, ...] | None = None
     grid_conv_widths: tuple[int, ...] | None = None  # None: the paper's widths
@@ -66,9 +68,12 @@ class TrainPreset:
 TRAIN_PRESETS = {
     # Half-width convs and a 128-wide GRU; three evaluations (a pixel evaluation of 994
     # episodes costs minutes on 2 cores).
-    "cpu-small": TrainPreset(steps=750_000, expert_steps=4_000_000, num_envs=32,
+    # Imitation takes 4 epochs of 8 minibatches per rollout: on a CPU the rollout (render,
+    # teacher and student forward) costs about 4x an epoch, so more SGD steps per rollout are
+    # nearly free and the student learns faster per env step.
+    "cpu-small": TrainPreset(steps=1_000_000, expert_steps=4_000_000, num_envs=32,
                              rollout_len=128, hidden_size=128, feature_size=256,
-                             num_minibatches=2, il_epochs=2, il_lr=1e-3,
+                             num_minibatches=2, il_epochs=4, il_minibatches=8, il_lr=1e-3,
                              grid_conv_widths=(16, 32, 32, 32),
                              pixel_conv_widths=(16, 32, 16), eval_fracs=(0.1, 0.5, 1.0),
                              action_bias=(-3.0, 0.0, 0.0, 0.0)),
@@ -107,7 +112,8 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
         num_envs=preset.num_envs,
         rollout_len=preset.rollout_len,
         ppo=PPOConfig(num_minibatches=preset.num_minibatches),
-        il=ILConfig(num_minibatches=preset.num_minibatches, num_epochs=preset.il_epochs,
+        il=ILConfig(num_minibatches=preset.il_minibatches or preset.num_minibatches,
+                    num_epochs=preset.il_epochs,
                     lr=preset.il_lr),
         eval_fracs=preset.eval_fracs,
         seed=seed,
@@ -172,7 +178,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--runs", default="runs", help="root of checkpoints (not committed)")
     p.add_argument("--fresh", action="store_true", help="discard checkpoints instead of resuming")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    p.add_argument("--devices", type=int, default=1,
+                   help="split the environment batch over this many local devices (0: all)")
     args = p.parse_args(argv)
+    if args.devices < 0:
+        p.error("--devices must be >= 0")
     if args.steps is not None and args.steps <= 0:
         p.error("--steps must be positive")
     if args.teacher is not None and not os.path.exists(args.teacher):
@@ -204,6 +214,10 @@ def main(argv: list[str] | None = None) -> dict:
             summary = json.load(f)
     summary.update(device=device_name(), command=command, jax=jax.__version__)
 
+    mesh = None
+    if args.devices != 1:
+        mesh = make_mesh(args.devices or None)
+        summary["devices"] = mesh.size
     for routine in routines:
         cfg = train_config(routine, preset, args.steps, args.seed)
         run_dir = os.path.join(runs_dir, routine)
@@ -225,7 +239,7 @@ def main(argv: list[str] | None = None) -> dict:
         evals = run(cfg, env, env_params, run_dir, teacher=teacher,
                     run_info={"teacher": teacher_path, "preset": args.preset,
                               "reward": args.reward},
-                    progress=not args.no_progress)
+                    progress=not args.no_progress, mesh=mesh)
         seconds = time.perf_counter() - t_run
         for name in ("metrics.jsonl", "config.json"):
             shutil.copy(os.path.join(run_dir, name),
@@ -237,6 +251,7 @@ def main(argv: list[str] | None = None) -> dict:
             "env_steps": cfg.num_updates * cfg.steps_per_update,
             "wall_seconds": seconds,
             "device": device_name(),
+            "devices": 1 if mesh is None else mesh.size,
             "command": command,
             "teacher": teacher_path,
         }

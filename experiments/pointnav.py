@@ -16,26 +16,21 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
-import platform
 import shlex
 import shutil
 import sys
 import time
 
-import jax
-
 from g2p_envs.core import wrap_for_training
 from g2p_envs.pointnav import PRESETS, REWARD_STRUCTURES, PointNav
-from g2p_jax.checkpoint import load_policy
 from g2p_jax.distill import ILConfig
+from g2p_jax.experiment import device_name, load_summary, load_teacher, run_and_record
 from g2p_jax.networks import NetConfig
 from g2p_jax.parallel import make_mesh
 from g2p_jax.ppo import PPOConfig
-from g2p_jax.rollout import oracle_teacher, policy_teacher
+from g2p_jax.rollout import oracle_teacher
 from g2p_jax.routines import NEEDS_TEACHER, ROUTINES, TrainConfig
-from g2p_jax.runner import run
 
 # Routine groups accepted by --routine besides the single routines.
 GROUPS = {
@@ -120,13 +115,6 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
     )
 
 
-def device_name() -> str:
-    dev = jax.devices()[0]
-    if dev.platform == "cpu":
-        return f"cpu ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
-    return f"{dev.platform} {dev.device_kind}"
-
-
 PAPER = {  # the paper's tables 1 and 2 (PointNav, SPL and success in %, @10% / @100%)
     ("terminal", "directpix"): "0.0 / 0.1 | 0.0 / 0.2",
     ("terminal", "gridtopix"): "45.4 / 63.8 | 63.5 / 81.8",
@@ -207,17 +195,17 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"built {args.preset} PointNav in {time.perf_counter() - t0:.1f}s on {device_name()}",
           file=sys.stderr)
 
-    summary_path = os.path.join(results_dir, "summary.json")
-    summary = {"routines": {}}
-    if os.path.exists(summary_path):
-        with open(summary_path) as f:
-            summary = json.load(f)
-    summary.update(device=device_name(), command=command, jax=jax.__version__)
-
+    summary = load_summary(results_dir, command)
     mesh = None
     if args.devices != 1:
         mesh = make_mesh(args.devices or None)
         summary["devices"] = mesh.size
+
+    def table(summary: dict) -> str:
+        return (f"PointNav, {args.preset} preset, {args.reward} reward, {summary['device']}; "
+                "ours on our procedural val scenes, the paper's on Gibson val (x100).\n\n"
+                + summary_table(summary, args.reward))
+
     for routine in routines:
         cfg = train_config(routine, preset, args.steps, args.seed)
         run_dir = os.path.join(runs_dir, routine)
@@ -230,47 +218,14 @@ def main(argv: list[str] | None = None) -> dict:
             if not os.path.exists(teacher_path):
                 raise SystemExit(f"{routine} needs a grid expert: run --routine expert first or "
                                  "pass --teacher PATH")
-            policy = load_policy(teacher_path)
-            teacher = policy_teacher(env, policy.view, policy.network.apply, policy.params,
-                                     policy.initial_carry(1).shape[-1])
+            teacher = load_teacher(env, teacher_path)
         elif routine == "shortest_path_il":
             teacher = oracle_teacher(env, task.num_actions)
-        t_run = time.perf_counter()
-        evals = run(cfg, env, env_params, run_dir, teacher=teacher,
-                    run_info={"teacher": teacher_path, "preset": args.preset,
-                              "reward": args.reward},
-                    progress=not args.no_progress, mesh=mesh)
-        seconds = time.perf_counter() - t_run
-        for name in ("metrics.jsonl", "config.json"):
-            shutil.copy(os.path.join(run_dir, name),
-                        os.path.join(results_dir, f"{routine}.{name}"))
-        summary["routines"][routine] = {
-            **{label: {"spl": ev["spl"], "success": ev["success"]}
-               for label, ev in evals.items() if label in ("@10%", "@100%")},
-            "evals": evals,
-            "env_steps": cfg.num_updates * cfg.steps_per_update,
-            "wall_seconds": seconds,
-            "device": device_name(),
-            "devices": 1 if mesh is None else mesh.size,
-            "command": command,
-            "teacher": teacher_path,
-        }
-        with open(summary_path, "w") as f:
-            json.dump(summary, f, indent=2)
-        with open(os.path.join(results_dir, "table.md"), "w") as f:
-            f.write(f"PointNav, {args.preset} preset, {args.reward} reward, {summary['device']}; "
-                    "ours on our procedural val scenes, the paper's on Gibson val (x100).\n\n")
-            f.write(summary_table(summary, args.reward))
-        final = evals.get("@100%", {})
-        print(f"{routine}: val SPL {final.get('spl', float('nan')):.3f} success "
-              f"{final.get('success', float('nan')):.3f} ({seconds:.0f}s)", file=sys.stderr)
-        try:
-            from g2p_jax.plots import plot_learning_curves
-        except ImportError as err:  # e.g. a bare GPU image without matplotlib
-            print(f"no learning-curve plot: {err}", file=sys.stderr)
-        else:
-            plot_learning_curves(results_dir, os.path.join(results_dir, "learning_curves.png"),
-                                 title=f"PointNav {args.preset}, {args.reward} reward")
+        run_and_record(cfg, env, env_params, summary, results_dir, run_dir, command,
+                       metrics=("spl", "success"), teacher=teacher, teacher_path=teacher_path,
+                       run_info={"preset": args.preset, "reward": args.reward},
+                       progress=not args.no_progress, mesh=mesh, table=table,
+                       title=f"PointNav {args.preset}, {args.reward} reward")
     return summary
 
 

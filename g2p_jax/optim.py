@@ -41,29 +41,46 @@ def sgd_epochs(
     key: jax.Array,
     num_epochs: int,
     num_minibatches: int,
+    groups: int = 1,
 ) -> tuple[Any, Any, dict[str, jax.Array]]:
     """``num_epochs`` passes of minibatch SGD over recurrent sequences.
 
     ``batch = (carry0, seqs)``: carry0 leaves are ``[n, ...]`` (each sequence's initial recurrent
     state), seqs leaves are time-major ``[T, n, ...]``. Minibatches split the n sequences, never
-    time, so backpropagation through time sees whole rollouts. Returns the new params, the new
-    optimiser state and the mean over all minibatch steps of the loss's aux scalars (plus
-    ``grad_norm``).
+    time, so backpropagation through time sees whole rollouts. With ``groups`` > 1 the n
+    sequences are cut into that many contiguous blocks, each shuffled on its own, and every
+    minibatch takes an equal share of each block: when the blocks are what each device holds
+    (``groups`` a multiple of the device count), building a minibatch moves no data between
+    devices. Returns the new params, the new optimiser state and the mean over all minibatch
+    steps of the loss's aux scalars (plus ``grad_norm``).
     """
     carry0, seqs = batch
     n = jax.tree.leaves(carry0)[0].shape[0]
-    if n % num_minibatches:
-        raise ValueError(f"{n} sequences do not split into {num_minibatches} minibatches")
+    if n % (num_minibatches * groups):
+        raise ValueError(f"{n} sequences do not split into {num_minibatches} minibatches x "
+                         f"{groups} groups")
     size = n // num_minibatches
+    block, share = n // groups, size // groups
+    # [G, n/G, ...] and [T, G, n/G, ...]: the group axis is the one that devices split.
+    carry0 = jax.tree.map(lambda x: x.reshape(groups, block, *x.shape[1:]), carry0)
+    seqs = jax.tree.map(lambda x: x.reshape(x.shape[0], groups, block, *x.shape[2:]), seqs)
 
     def epoch(state, key):
-        perm = jax.random.permutation(key, n).reshape(num_minibatches, size)
+        keys = jax.random.split(key, groups) if groups > 1 else key[None]
+        perm = jax.vmap(lambda k: jax.random.permutation(k, block))(keys)  # [G, n/G]
+        perm = perm.reshape(groups, num_minibatches, share).transpose(1, 0, 2)  # [M, G, n/GM]
 
         def minibatch(state, idx):
             params, opt_state = state
+            take = jax.vmap(lambda x, i: x[i])  # gather inside each group
             mb = (
-                jax.tree.map(lambda x: x[idx], carry0),
-                jax.tree.map(lambda x: x[:, idx], seqs),
+                jax.tree.map(lambda x: take(x, idx).reshape(size, *x.shape[2:]), carry0),
+                jax.tree.map(
+                    lambda x: jax.vmap(take, in_axes=(0, None))(x, idx).reshape(
+                        x.shape[0], size, *x.shape[3:]
+                    ),
+                    seqs,
+                ),
             )
             (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, mb)
             updates, opt_state = tx.update(grads, opt_state, params)

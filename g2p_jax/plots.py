@@ -26,9 +26,11 @@ def load_records(path: str) -> list[dict]:
 
 
 def plot_learning_curves(results_dir: str, out_path: str, title: str = "",
-                         metrics: tuple[str, ...] = ("spl", "success")) -> str:
+                         metrics: tuple[str, ...] = ("spl", "success"),
+                         ylim: tuple[float, float] | None = (-0.02, 1.02)) -> str:
     """One panel per metric: validation evaluations (markers) and training-episode means
-    (thin lines) against environment steps, one colour per routine. Returns ``out_path``."""
+    (thin lines) against environment steps, one colour per routine; ``ylim`` None for
+    unbounded metrics such as rewards. Returns ``out_path``."""
     files = sorted(glob.glob(os.path.join(results_dir, "*.metrics.jsonl")))
     budgets = []
     fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 4), squeeze=False)
@@ -55,7 +57,8 @@ def plot_learning_curves(results_dir: str, out_path: str, title: str = "",
             ax.set_xscale("log")
         ax.set_xlabel("environment steps" + (" (log scale)" if log_x else ""))
         ax.set_ylabel(f"{metric} (val: markers, train episodes: faint)")
-        ax.set_ylim(-0.02, 1.02)
+        if ylim is not None:
+            ax.set_ylim(*ylim)
         ax.grid(alpha=0.3)
     axes[0][0].legend(loc="best", fontsize=8)
     if title:

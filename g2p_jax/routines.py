@@ -12,6 +12,9 @@
 ``train(key, env_params, teacher_params)``; :func:`make_train` wraps the latter as ``train(key)``
 so that seeds can be vmapped. The host loop with logging, evaluation and checkpoints is
 :func:`g2p_jax.runner.run`.
+
+With ``Trainer(..., mesh=make_mesh(k))`` the environment batch is split over k devices
+(:mod:`g2p_jax.parallel`): the same update code, jitted on sharded inputs.
 """
 
 from __future__ import annotations
@@ -22,11 +25,13 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
+from jax.sharding import Mesh
 
 from g2p_envs.core import Env
 from g2p_jax.distill import ILConfig, distill_loss_fn, teacher_prob
 from g2p_jax.networks import ActorCritic, NetConfig, init_params
 from g2p_jax.optim import make_optimizer, set_learning_rate, sgd_epochs
+from g2p_jax.parallel import check_divisible, replicated, shard_state, state_shardings
 from g2p_jax.ppo import PPOConfig, ppo_batch, ppo_loss_fn
 from g2p_jax.rollout import (
     RunnerState,
@@ -60,6 +65,10 @@ class TrainConfig:
         eval_fracs: fractions of the budget after which the policy is evaluated.
         eval_split: split of the fixed evaluation episodes.
         seed: PRNG seed of the run.
+        shuffle_groups: minibatches draw evenly from this many contiguous blocks of
+            environments (see :func:`g2p_jax.optim.sgd_epochs`); a multiple of the device
+            count keeps data-parallel minibatching on-device. Runs with the same value give the
+            same numbers on any number of devices.
     """
 
     routine: str
@@ -75,6 +84,7 @@ class TrainConfig:
     eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
     eval_split: str = "val"
     seed: int = 0
+    shuffle_groups: int = 1
 
     def __post_init__(self) -> None:
         if self.routine not in ROUTINES:
@@ -156,9 +166,16 @@ class TrainState(struct.PyTreeNode):
 
 
 class Trainer:
-    """Builds the update functions of one routine for one env (wrapped for training)."""
+    """Builds the update functions of one routine for one env (wrapped for training).
 
-    def __init__(self, config: TrainConfig, env: Env, teacher: Teacher | None = None):
+    ``mesh``: a 1-D ``"data"`` mesh (:func:`g2p_jax.parallel.make_mesh`) to split the
+    environment batch over; ``None`` runs on the default device.
+    """
+
+    def __init__(self, config: TrainConfig, env: Env, teacher: Teacher | None = None,
+                 mesh: Mesh | None = None):
+        if mesh is not None:
+            check_divisible(config.num_envs, mesh)
         if config.routine in NEEDS_TEACHER + ("shortest_path_il",) and teacher is None:
             raise ValueError(f"routine {config.routine!r} needs a teacher")
         if config.view not in env.view_names:
@@ -166,6 +183,7 @@ class Trainer:
         self.config = config
         self.env = env
         self.teacher = teacher
+        self.mesh = mesh
         self.network = ActorCritic(config.net)
         self.tx = make_optimizer(config.ppo.lr, config.ppo.eps, config.ppo.max_grad_norm)
         self.carry_size = self.network.initial_carry(1).shape[-1]
@@ -181,13 +199,22 @@ class Trainer:
         runner = init_runner(
             self.env, env_params, key_runner, self.config.num_envs, self.carry_size, teacher_carry
         )
-        return TrainState(
+        state = TrainState(
             params=params,
             opt_state=self.tx.init(params),
             runner=runner,
             key=key,
             update=jnp.zeros((), jnp.int32),
         )
+        return self.place(state)
+
+    def place(self, state: TrainState) -> TrainState:
+        """``state`` laid out on this trainer's mesh (unchanged without one)."""
+        return state if self.mesh is None else shard_state(state, self.mesh)
+
+    def replicate(self, tree: Any) -> Any:
+        """``tree`` (env or teacher params) copied to every device of the mesh."""
+        return tree if self.mesh is None else jax.device_put(tree, replicated(self.mesh))
 
     def apply(self, params, obs, carry, start):
         return self.network.apply(params, obs, carry, start)
@@ -213,6 +240,7 @@ class Trainer:
         params, opt_state, aux = sgd_epochs(
             ppo_loss_fn(self.network, ppo, clip), self.tx, state.params, opt_state,
             (runner0.carry, batch), key_sgd, ppo.num_epochs, ppo.num_minibatches,
+            cfg.shuffle_groups,
         )
         metrics = {
             **aux, **episode_summary(tr), "lr": lr, "reward_mean": tr.reward.mean(),
@@ -237,7 +265,7 @@ class Trainer:
         opt_state = set_learning_rate(state.opt_state, cfg.il.lr)
         params, opt_state, aux = sgd_epochs(
             distill_loss_fn(self.network), self.tx, state.params, opt_state, (runner0.carry, batch),
-            key_sgd, cfg.il.num_epochs, cfg.il.num_minibatches,
+            key_sgd, cfg.il.num_epochs, cfg.il.num_minibatches, cfg.shuffle_groups,
         )
         metrics = {
             **aux, **episode_summary(tr), "lr": jnp.asarray(cfg.il.lr),
@@ -269,7 +297,14 @@ class Trainer:
             n = self.config.updates_per_chunk
 
             def run_chunk(state, env_params, teacher_params):
-                return self._scan_updates(kind, state, env_params, teacher_params, start, length, n)
+                state, metrics = self._scan_updates(
+                    kind, state, env_params, teacher_params, start, length, n
+                )
+                if self.mesh is not None:  # keep the layout fixed from chunk to chunk
+                    state = jax.lax.with_sharding_constraint(
+                        state, state_shardings(state, self.mesh)
+                    )
+                return state, metrics
 
             self._chunks[name] = jax.jit(run_chunk)
         return self._chunks[name]
@@ -280,7 +315,7 @@ class Trainer:
         first PPO steps."""
         kind, start, _ = self.config.phase_of_chunk(chunk_index)
         if start > 0 and chunk_index * self.config.updates_per_chunk == start:
-            return state.replace(opt_state=self.tx.init(state.params))
+            return self.place(state.replace(opt_state=self.tx.init(state.params)))
         return state
 
     def train(self, key: jax.Array, env_params: Any, teacher_params: Any = None):

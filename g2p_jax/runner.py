@@ -11,6 +11,7 @@ import time
 from typing import Any
 
 import jax
+from jax.sharding import Mesh
 from tqdm import tqdm
 
 from g2p_envs.core import Env
@@ -70,6 +71,7 @@ def run(
     resume: bool = True,
     progress: bool = True,
     max_chunks: int | None = None,
+    mesh: Mesh | None = None,
 ) -> dict[str, dict[str, float]]:
     """Train ``config`` on ``env`` (wrapped for training), writing under ``out_dir``:
     ``metrics.jsonl`` (one ``"kind": "train"`` record per chunk, one ``"kind": "eval"`` record
@@ -77,13 +79,17 @@ def run(
 
     Resumes from the latest checkpoint when ``resume`` and one exists with the same config.
     ``max_chunks`` stops after that many chunks in this call (for time-limited jobs; the next
-    call resumes). Returns ``{"@10%": {metric: mean}, ...}`` for every evaluation fraction.
+    call resumes). ``mesh`` splits the environment batch over its devices
+    (:mod:`g2p_jax.parallel`); checkpoints are device-count independent, so a run resumes on
+    another number of devices. Returns ``{"@10%": {metric: mean}, ...}`` for every evaluation
+    fraction.
     """
     os.makedirs(out_dir, exist_ok=True)
     ckpt_dir = os.path.join(out_dir, "checkpoints")
     log_path = os.path.join(out_dir, "metrics.jsonl")
-    trainer = Trainer(config, env, teacher)
-    teacher_params = None if teacher is None else teacher.params
+    trainer = Trainer(config, env, teacher, mesh=mesh)
+    teacher_params = None if teacher is None else trainer.replicate(teacher.params)
+    env_params = trainer.replicate(env_params)
     saved_config = {"train": config.to_dict(), "net": config.net.to_dict(), "view": config.view,
                     "routine": config.routine, **(run_info or {})}
 

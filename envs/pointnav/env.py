@@ -12,7 +12,9 @@ scalar constants) lives in :class:`PointNavParams`; the state only holds indices
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -139,7 +141,7 @@ class PointNav(Env[PointNavState, PointNavParams]):
     num_actions = 4
     view_names = ("grid", "pixels")
 
-    def __init__(self, cfg: PointNavConfig):
+    def __init__(self, cfg: PointNavConfig, params: PointNavParams | None = None):
         self.cfg = cfg
         n = cfg.map_cells
         self.shape = (n, n)
@@ -154,7 +156,19 @@ class PointNav(Env[PointNavState, PointNavParams]):
         # Static step limit (e.g. to bound evaluation loops); ``params.max_steps`` is the leaf
         # that step uses, equal to it unless a caller replaces it.
         self.max_steps = cfg.max_steps
-        self._params = self._build()
+        self._params = self._build() if params is None else params
+
+    # Config fields that only shape the views, not the world that ``_build`` makes.
+    VIEW_FIELDS = ("image_size", "grid_size", "grid_cell_m", "hfov_deg", "camera_height_m",
+                   "wall_height_m")
+
+    def with_views(self, **changes: Any) -> PointNav:
+        """The same world (scenes, episodes, fields: shared, not rebuilt) seen through other
+        view settings, e.g. ``with_views(image_size=256)``. Only :attr:`VIEW_FIELDS` may change."""
+        bad = sorted(set(changes) - set(self.VIEW_FIELDS))
+        if bad:
+            raise ValueError(f"with_views changes only {self.VIEW_FIELDS}, not {bad}")
+        return PointNav(dataclasses.replace(self.cfg, **changes), params=self._params)
 
     # ------------------------------------------------------------------ construction
     def _build(self) -> PointNavParams:

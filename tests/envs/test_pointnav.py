@@ -127,6 +127,20 @@ def test_views_match_specs():
         assert {k: (v.shape, v.dtype) for k, v in declared.items()} == spec
 
 
+
+def test_with_views_shares_the_world_and_changes_only_views():
+    env = tiny_env()
+    big = env.with_views(image_size=32, grid_size=8)
+    assert big.default_params is env.default_params
+    state, _ = jitted("reset")(KEY, env.default_params)
+    assert big.view("pixels", state, big.default_params)["rgb"].shape == (1, 32, 32, 3)
+    assert big.view("grid", state, big.default_params)["map"].shape == (1, 8, 8, 2)
+    # The goal sensor does not depend on the view settings.
+    np.testing.assert_array_equal(big.view("pixels", state, big.default_params)["goal"],
+                                  jitted("pixels")(state, env.default_params)["goal"])
+    with pytest.raises(ValueError, match="map_size_m"):
+        env.with_views(map_size_m=9.0)
+
 def test_reset_and_reset_eval():
     env = tiny_env()
     params = env.default_params

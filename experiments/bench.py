@@ -1,0 +1,315 @@
+"""Throughput benchmark: PointNav env frames/s per view and batch size, and end-to-end training
+frames/s of the grid expert (PPO), DirectPix (PPO on pixels) and GridToPix (DAgger), with
+compile time and memory, on whatever device JAX sees.
+
+    python experiments/bench.py                       # the paper world, GPU-sized batches
+    python experiments/bench.py --quick               # a small CPU-sized version
+    python experiments/bench.py --sections env --batch-sizes 1024 4096
+
+Writes ``results/bench/<device>.json`` and ``results/bench/<device>.md``. Every figure is the
+median of ``--repeats`` timed calls after one warm-up call (whose time, minus the median, is
+reported as the compile time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import re
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import pointnav as pn  # noqa: E402  (the PointNav script's presets and configs)
+
+from g2p_envs.core import wrap_for_training  # noqa: E402
+from g2p_envs.pointnav import PRESETS, REWARD_STRUCTURES, PointNav  # noqa: E402
+from g2p_jax.experiment import device_name  # noqa: E402
+from g2p_jax.networks import ActorCritic, init_params  # noqa: E402
+from g2p_jax.parallel import make_mesh  # noqa: E402
+from g2p_jax.rollout import policy_teacher  # noqa: E402
+from g2p_jax.routines import Trainer  # noqa: E402
+
+
+def device_slug() -> str:
+    """A file-name-safe name of the first device, e.g. ``gpu-nvidia-h100-80gb-hbm3``."""
+    dev = jax.devices()[0]
+    name = "cpu" if dev.platform == "cpu" else f"{dev.platform}-{dev.device_kind}"
+    return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
+
+
+def peak_bytes() -> int | None:
+    """Peak bytes in use on device 0 since the process started (None where not reported)."""
+    stats = jax.devices()[0].memory_stats()
+    return None if not stats else stats.get("peak_bytes_in_use")
+
+
+def compiled_bytes(compiled: Any) -> int | None:
+    """Arguments + outputs + temporaries of one compiled executable (XLA's own estimate)."""
+    try:
+        m = compiled.memory_analysis()
+        return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
+    except Exception:  # not every backend reports it
+        return None
+
+
+def time_call(fn: Callable, args: tuple, repeats: int) -> dict:
+    """Compile ``fn`` (a jitted function) on ``args``, run it once to warm up, then
+    ``repeats`` times; returns seconds (median, all), compile seconds and memory."""
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    out = compiled(*args)
+    jax.block_until_ready(out)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = compiled(*args)
+        jax.block_until_ready(out)
+        times.append(time.perf_counter() - t)
+    return {
+        "median_s": statistics.median(times),
+        "times_s": times,
+        "compile_s": compile_s,
+        "compiled_bytes": compiled_bytes(compiled),
+    }
+
+
+# ------------------------------------------------------------------------------------------------
+def bench_env(task: PointNav, view: str, batch: int, steps: int, repeats: int) -> dict:
+    """Frames/s of ``batch`` auto-resetting envs doing step + ``view`` for ``steps`` steps with
+    uniformly random actions, all inside one jitted ``lax.scan``."""
+    env = wrap_for_training(task, REWARD_STRUCTURES["terminal"])
+    params = task.default_params
+    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    look = jax.vmap(env.view, in_axes=(None, 0, None))
+
+    def run(key):
+        keys = jax.random.split(key, batch)
+        state, _ = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+
+        def body(carry, key):
+            state, acc = carry
+            k_act, k_step = jax.random.split(key)
+            action = jax.random.randint(k_act, (batch, env.num_agents), 0, env.num_actions)
+            state, ts = step(jax.random.split(k_step, batch), state, action, params)
+            obs = look(view, state, params)
+            # Consume every observation leaf so that nothing is dead code.
+            acc = acc + sum(jnp.sum(x.astype(jnp.float32)) for x in jax.tree.leaves(obs))
+            return (state, acc + ts.reward.sum()), None
+
+        (_, acc), _ = jax.lax.scan(body, (state, jnp.zeros(())), jax.random.split(key, steps))
+        return acc
+
+    # The reset is outside the timed loop in spirit; it is one step of ``steps`` and is included.
+    res = time_call(jax.jit(run), (jax.random.key(0),), repeats)
+    res["frames_per_s"] = batch * steps / res["median_s"]
+    return res
+
+
+def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
+                updates: int, repeats: int, devices: int = 1) -> dict:
+    """Environment frames/s of ``updates`` training updates of ``routine`` (one jitted chunk)
+    with ``num_envs`` environments split over ``devices`` local devices.
+    GridToPix's teacher is a randomly initialised grid network of the preset's sizes: its cost,
+    not its skill, is what is measured."""
+    env = wrap_for_training(task, REWARD_STRUCTURES["terminal"])
+    params = task.default_params
+    preset = dataclasses.replace(preset, num_envs=num_envs)
+    cfg = pn.train_config(routine, preset, None, 0)
+    steps_per_update = cfg.num_envs * cfg.rollout_len
+    cfg = dataclasses.replace(cfg, total_steps=steps_per_update * updates * cfg.num_chunks,
+                              shuffle_groups=devices)
+    teacher, teacher_params = None, None
+    if routine in ("gridtopix", "gridtopix_then_directpix"):
+        net = ActorCritic(pn.net_config("grid", preset))
+        teacher_params = init_params(net, jax.random.key(1), env.observation_spec("grid", params))
+        teacher = policy_teacher(env, "grid", net.apply, teacher_params,
+                                 net.initial_carry(1).shape[-1])
+    trainer = Trainer(cfg, env, teacher, mesh=make_mesh(devices) if devices > 1 else None)
+    state = trainer.init(jax.random.key(0), params)
+    params, teacher_params = trainer.replicate(params), trainer.replicate(teacher_params)
+    res = time_call(trainer.chunk(0), (state, params, teacher_params), repeats)
+    res["frames_per_s"] = cfg.updates_per_chunk * steps_per_update / res["median_s"]
+    res["num_envs"] = cfg.num_envs
+    res["devices"] = devices
+    res["rollout_len"] = cfg.rollout_len
+    res["updates"] = cfg.updates_per_chunk
+    res["view"] = cfg.view
+    return res
+
+
+def guarded(fn: Callable, *args) -> dict:
+    """``fn(*args)``, or ``{"error": ...}`` when it fails (e.g. out of device memory), so that
+    one case too big for the device does not lose the rest of the report."""
+    try:
+        return fn(*args)
+    except Exception as err:  # noqa: BLE001  (any failure is recorded, then the next case runs)
+        return {"error": f"{type(err).__name__}: {str(err).splitlines()[0][:300]}"}
+
+
+def brief(row: dict) -> str:
+    if "error" in row:
+        return row["error"]
+    return f"{row['frames_per_s']:,.0f} frames/s (compile {row['compile_s']:.1f}s)"
+
+
+# ------------------------------------------------------------------------------------------------
+def markdown(report: dict) -> str:
+    def mb(x):
+        return "-" if x is None else f"{x / 2**20:,.0f}"
+
+    lines = [f"# Benchmark on {report['device']}", "",
+             f"jax {report['jax']}, {report['backend']}; command: `{report['command']}`; "
+             f"median of {report['repeats']} calls after a warm-up.", ""]
+    if report.get("env"):
+        lines += ["## Environment (step + view, random actions)", "",
+                  "| view | image | batch | frames/s | compile s | compiled MiB |",
+                  "|---|---|---|---|---|---|"]
+        for r in report["env"]:
+            if "error" in r:
+                lines.append(f"| {r['view']} | {r.get('image_size', '-')} | {r['batch']:,} | "
+                             f"failed: {r['error'][:80]} | | |")
+                continue
+            lines.append(f"| {r['view']} | {r.get('image_size', '-')} | {r['batch']:,} | "
+                         f"{r['frames_per_s']:,.0f} | {r['compile_s']:.1f} | "
+                         f"{mb(r['compiled_bytes'])} |")
+        lines.append("")
+    if report.get("train"):
+        lines += ["## Training end to end (env frames/s; compile excluded)", "",
+                  "| routine | view | image | devices | envs x steps | frames/s | scaling eff. | "
+                  "compile s | compiled MiB | peak MiB |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in report["train"]:
+            if "error" in r:
+                lines.append(f"| {r['routine']} | | {r['image_size']} | {r['devices']} | | "
+                             f"failed: {r['error'][:80]} | | | | |")
+                continue
+            eff = r.get("scaling_efficiency")
+            lines.append(f"| {r['routine']} | {r['view']} | {r['image_size']} | {r['devices']} | "
+                         f"{r['num_envs']:,} x {r['rollout_len']} | {r['frames_per_s']:,.0f} | "
+                         f"{'-' if eff is None else f'{eff:.2f}'} | "
+                         f"{r['compile_s']:.1f} | {mb(r['compiled_bytes'])} | "
+                         f"{mb(r.get('peak_bytes'))} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--sections", nargs="+", default=["env", "train"], choices=["env", "train"])
+    p.add_argument("--world", default=None, choices=sorted(PRESETS),
+                   help="PointNav world preset (default: paper, or test with --quick)")
+    p.add_argument("--train-preset", default=None, choices=sorted(pn.TRAIN_PRESETS),
+                   help="learner sizes (default: paper, or cpu-small with --quick)")
+    p.add_argument("--batch-sizes", type=int, nargs="+", default=None,
+                   help="env batch sizes (default 1024 4096 16384 32768; 64 256 with --quick)")
+    p.add_argument("--image-sizes", type=int, nargs="+", default=[64, 256])
+    p.add_argument("--env-steps", type=int, default=None, help="steps per timed env call")
+    p.add_argument("--train-envs", type=int, default=None,
+                   help="envs of the training benchmark (default: the train preset's)")
+    p.add_argument("--train-image", type=int, default=64, help="camera size when training")
+    p.add_argument("--updates", type=int, default=None, help="updates per timed train call")
+    p.add_argument("--routines", nargs="+", default=["expert", "directpix", "gridtopix"])
+    p.add_argument("--devices", type=int, nargs="+", default=[1],
+                   help="device counts of the training benchmark (fixed batch per device)")
+    p.add_argument("--repeats", type=int, default=None)
+    p.add_argument("--quick", action="store_true", help="small sizes that finish on a CPU")
+    p.add_argument("--out", default="results/bench")
+    p.add_argument("--name", default=None, help="output file stem (default: the device)")
+    args = p.parse_args(argv)
+    q = args.quick
+    args.world = args.world or ("test" if q else "paper")
+    args.train_preset = args.train_preset or ("cpu-small" if q else "paper")
+    args.batch_sizes = args.batch_sizes or ([64, 256] if q else [1024, 4096, 16384, 32768])
+    args.env_steps = args.env_steps or (8 if q else 64)
+    args.updates = args.updates or (1 if q else 4)
+    args.repeats = args.repeats or (2 if q else 5)
+    if min(args.batch_sizes + args.image_sizes + args.devices
+           + [args.env_steps, args.updates, args.repeats]) <= 0:
+        p.error("sizes, steps, updates, repeats and device counts must be positive")
+    if max(args.devices) > jax.device_count():
+        p.error(f"--devices {max(args.devices)}: only {jax.device_count()} devices are visible")
+    return args
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    given = sys.argv[1:] if argv is None else argv
+    report: dict[str, Any] = {
+        "device": device_name(), "backend": jax.default_backend(), "jax": jax.__version__,
+        "python": platform.python_version(), "repeats": args.repeats,
+        "command": " ".join(["python", "experiments/bench.py", *given]),
+        "world": args.world, "train_preset": args.train_preset, "env": [], "train": [],
+    }
+    os.makedirs(args.out, exist_ok=True)
+    stem = os.path.join(args.out, args.name or device_slug())
+
+    def save():
+        with open(stem + ".json", "w") as f:
+            json.dump(report, f, indent=2)
+        with open(stem + ".md", "w") as f:
+            f.write(markdown(report))
+
+    t = time.perf_counter()
+    base = PointNav(PRESETS[args.world])
+    report["world_build_s"] = time.perf_counter() - t
+    print(f"built the {args.world} world in {report['world_build_s']:.1f}s", file=sys.stderr,
+          flush=True)
+
+    def world(image_size: int) -> PointNav:
+        return base.with_views(image_size=image_size)
+
+    def env_section():
+        cases = [("grid", args.image_sizes[0])] + [("pixels", s) for s in args.image_sizes]
+        for view, size in cases:
+            for batch in args.batch_sizes:
+                row = {"view": view, "batch": batch, "steps": args.env_steps}
+                if view == "pixels":
+                    row["image_size"] = size
+                row.update(guarded(bench_env, world(size), view, batch, args.env_steps,
+                                   args.repeats))
+                report["env"].append(row)
+                print(f"env {view:6s} {size:4d}px batch {batch:6d}: {brief(row)}",
+                      file=sys.stderr, flush=True)
+                save()
+
+    def train_section():
+        preset = pn.TRAIN_PRESETS[args.train_preset]
+        per_device = args.train_envs or preset.num_envs
+        task = world(args.train_image)
+        for routine in args.routines:
+            for k in args.devices:
+                # Weak scaling: a fixed batch per device.
+                res = guarded(bench_train, task, routine, preset, per_device * k, args.updates,
+                              args.repeats, k)
+                res.update(routine=routine, devices=k, image_size=task.cfg.image_size,
+                           peak_bytes=peak_bytes())
+                one = next((r for r in report["train"] if r["routine"] == routine
+                            and r["devices"] == 1 and "error" not in r), None)
+                if one is not None and "error" not in res:
+                    res["scaling_efficiency"] = res["frames_per_s"] / (k * one["frames_per_s"])
+                report["train"].append(res)
+                print(f"train {routine} on {k} device(s): {brief(res)}", file=sys.stderr,
+                      flush=True)
+                save()
+
+    for section in args.sections:  # in the order given
+        {"env": env_section, "train": train_section}[section]()
+    save()
+    print(markdown(report))
+    return report
+
+
+if __name__ == "__main__":
+    main()

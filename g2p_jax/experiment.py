@@ -1,0 +1,113 @@
+"""What every experiment script shares: naming the device, loading a grid teacher, running a
+routine with :func:`g2p_jax.runner.run` and recording it in ``summary.json``, the metrics and
+config files, a table and the learning-curve plot."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import jax
+from jax.sharding import Mesh
+
+from g2p_envs.core import Env
+from g2p_jax.checkpoint import load_policy
+from g2p_jax.rollout import Teacher, policy_teacher
+from g2p_jax.routines import TrainConfig
+from g2p_jax.runner import run
+
+
+def device_name() -> str:
+    """e.g. ``"cpu (2 cores, x86_64)"`` or ``"gpu NVIDIA H100 80GB HBM3"``."""
+    dev = jax.devices()[0]
+    if dev.platform == "cpu":
+        return f"cpu ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
+    return f"{dev.platform} {dev.device_kind}"
+
+
+def load_teacher(env: Env, path: str) -> Teacher:
+    """The grid expert saved under ``path`` (a run directory or its checkpoints) as a frozen
+    :class:`Teacher` reading its own view of ``env``'s state."""
+    policy = load_policy(path)
+    return policy_teacher(env, policy.view, policy.network.apply, policy.params,
+                          policy.initial_carry(1).shape[-1])
+
+
+def load_summary(results_dir: str, command: str) -> dict:
+    """``results_dir/summary.json`` (or a fresh one) stamped with this device and command."""
+    path = os.path.join(results_dir, "summary.json")
+    summary: dict[str, Any] = {"routines": {}}
+    if os.path.exists(path):
+        with open(path) as f:
+            summary = json.load(f)
+    summary.update(device=device_name(), command=command, jax=jax.__version__)
+    return summary
+
+
+def run_and_record(
+    cfg: TrainConfig,
+    env: Env,
+    env_params: Any,
+    summary: dict,
+    results_dir: str,
+    run_dir: str,
+    command: str,
+    metrics: Sequence[str] | Mapping[str, str],
+    teacher: Teacher | None = None,
+    teacher_path: str | None = None,
+    run_info: dict | None = None,
+    progress: bool = True,
+    mesh: Mesh | None = None,
+    table: Callable[[dict], str] | None = None,
+    title: str = "",
+    plot: dict | None = None,
+) -> dict:
+    """Train ``cfg`` (resuming from ``run_dir``), then write into ``results_dir``:
+    ``<routine>.metrics.jsonl`` and ``.config.json``, the routine's entry of ``summary.json``
+    (``{"@10%": {metric: value}, "@100%": ..., "evals", "env_steps", "wall_seconds", "device",
+    "devices", "command", "teacher"}``; ``metrics`` names the evaluation metrics to report, or
+    maps report names to them), ``table.md`` (from ``table(summary)``) and
+    ``learning_curves.png`` (``plot``: keyword arguments of
+    :func:`g2p_jax.plots.plot_learning_curves`). Returns the evaluations."""
+    routine = cfg.routine
+    names = dict(metrics) if isinstance(metrics, Mapping) else {m: m for m in metrics}
+    t_run = time.perf_counter()
+    evals = run(cfg, env, env_params, run_dir, teacher=teacher,
+                run_info={"teacher": teacher_path, **(run_info or {})}, progress=progress,
+                mesh=mesh)
+    seconds = time.perf_counter() - t_run
+    for name in ("metrics.jsonl", "config.json"):
+        shutil.copy(os.path.join(run_dir, name), os.path.join(results_dir, f"{routine}.{name}"))
+    summary["routines"][routine] = {
+        **{label: {name: ev[key] for name, key in names.items()}
+           for label, ev in evals.items() if label in ("@10%", "@100%")},
+        "evals": evals,
+        "env_steps": cfg.num_updates * cfg.steps_per_update,
+        "wall_seconds": seconds,
+        "device": device_name(),
+        "devices": 1 if mesh is None else mesh.size,
+        "command": command,
+        "teacher": teacher_path,
+    }
+    with open(os.path.join(results_dir, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    if table is not None:
+        with open(os.path.join(results_dir, "table.md"), "w") as f:
+            f.write(table(summary))
+    final = evals.get("@100%", {})
+    shown = " ".join(f"{name} {final.get(key, float('nan')):.3f}" for name, key in names.items())
+    print(f"{routine}: val {shown} ({seconds:.0f}s)", file=sys.stderr)
+    try:
+        from g2p_jax.plots import plot_learning_curves
+    except ImportError as err:  # e.g. a bare GPU image without matplotlib
+        print(f"no learning-curve plot: {err}", file=sys.stderr)
+    else:
+        plot_learning_curves(results_dir, os.path.join(results_dir, "learning_curves.png"),
+                             title=title, **(plot or {}))
+    return evals

@@ -1,0 +1,209 @@
+"""Predator-prey: MPE's update rule on MJX, collisions and rewards, the escape policy, views."""
+
+import functools
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from g2p_envs.core import EpisodeStats
+from g2p_envs.predator_prey import PRESETS, REWARD_STRUCTURES, PredatorPrey, PredatorPreyConfig
+from g2p_envs.predator_prey.env import COLOURS, DOWN, LEFT, NO_OP, RIGHT, UP
+from g2p_envs.render import raster
+
+KEY = jax.random.PRNGKey(0)
+
+
+@functools.cache
+def env() -> PredatorPrey:
+    return PredatorPrey(PRESETS["test"])
+
+
+@functools.cache
+def jitted(name):
+    e = env()
+    if name == "physics":
+        return jax.jit(e.physics.step)
+    if name in ("grid", "pixels"):
+        return jax.jit(functools.partial(e.view, name))
+    return jax.jit(getattr(e, name))
+
+
+def far_apart():
+    """Predators, prey and landmarks far from one another (no contacts for a few steps)."""
+    pos = jnp.array([[-0.8, -0.8], [0.8, -0.8], [-0.8, 0.8], [0.8, 0.8]])
+    landmarks = jnp.array([[0.0, 0.0], [0.0, 0.6]])
+    return env().init_state(pos, landmarks)
+
+
+def test_free_motion_is_mpes_update_exactly():
+    cfg = env().cfg
+    s = far_apart()
+    action = jnp.array([RIGHT, UP, NO_OP, LEFT])
+    pos, vel = s.pos, s.vel
+    for _ in range(3):
+        accel = jnp.array([cfg.predator_accel] * 3 + [cfg.prey_accel])[:, None]
+        u = jnp.array([[1, 0], [0, 1], [0, 0], [-1, 0]], jnp.float32) * accel
+        want_v = (1 - cfg.damping) * vel + cfg.dt * u
+        speed = jnp.linalg.norm(want_v, axis=-1, keepdims=True)
+        limit = jnp.array([1.0, 1.0, 1.0, 1.3])[:, None]
+        want_v = want_v * jnp.minimum(1.0, limit / jnp.maximum(speed, 1e-9))
+        want_p = pos + cfg.dt * want_v
+        pos, vel = jitted("physics")(pos, vel, s.landmarks, action)
+        np.testing.assert_allclose(vel, want_v, atol=1e-6)
+        np.testing.assert_allclose(pos, want_p, atol=1e-6)
+    # From rest, one step of +x: v = accel dt = 0.3, p moves by 0.03 (MPE's numbers).
+    p1, v1 = jitted("physics")(s.pos, s.vel, s.landmarks, action)
+    np.testing.assert_allclose(v1[0], [0.3, 0.0], atol=1e-6)
+    np.testing.assert_allclose(p1[0] - s.pos[0], [0.03, 0.0], atol=1e-6)
+
+
+def test_speed_limits_hold_under_constant_thrust():
+    e = env()
+    s = far_apart()
+    # Far outside the arena and moving apart: no contacts on the way.
+    pos, vel = jnp.array([[-3.0, -3.0], [3.0, -3.0], [-3.0, 3.0], [3.0, 3.0]]), s.vel
+    for _ in range(30):
+        pos, vel = jitted("physics")(pos, vel, s.landmarks, jnp.array([RIGHT, UP, LEFT, RIGHT]))
+    speed = np.linalg.norm(vel, axis=-1)
+    np.testing.assert_allclose(speed, [1.0, 1.0, 1.0, 1.3], rtol=1e-5)
+    assert e.physics.max_speed.shape == (4,)
+
+
+def test_contacts_push_discs_apart_and_landmarks_stay():
+    s = far_apart()
+    # A predator driven into a landmark never passes through it.
+    pos = s.pos.at[0].set(jnp.array([-0.5, 0.0]))
+    vel = s.vel
+    for _ in range(25):
+        pos, vel = jitted("physics")(pos, vel, s.landmarks, jnp.array([RIGHT, 0, 0, 0]))
+    gap = float(jnp.linalg.norm(pos[0] - s.landmarks[0]))
+    assert gap > 0.2, gap  # centre never reaches the landmark's radius (0.2)
+    assert float(pos[0, 0]) < 0.0  # still on the near side
+
+
+def test_collisions_and_both_reward_structures():
+    e = env()
+    prey = jnp.array([0.3, 0.3])
+    pos = jnp.array([[0.3 + 0.1, 0.3], [-0.7, -0.7], [0.3, 0.3 - 0.12], prey])
+    s = e.init_state(pos, jnp.array([[-0.9, 0.9], [0.9, -0.9]]))
+    assert float(e.collisions(s.pos)) == 2.0  # 0.1 and 0.12 < 0.125
+    nearest = np.array([0.1, np.hypot(1.0, 1.0), 0.12])
+    np.testing.assert_allclose(float(e.shaping(s.pos)), -0.1 * nearest.sum(), rtol=1e-6)
+    wrapped = {name: EpisodeStats(e, structure) for name, structure in REWARD_STRUCTURES.items()}
+    # Two predators right on the prey: still overlapping after one step (the prey moves at
+    # most 0.04 per step).
+    s = e.init_state(pos.at[0].set(prey + 0.01).at[2].set(prey - 0.01), s.landmarks)
+    for name, w in wrapped.items():
+        state, _ = w.reset(KEY, e.default_params)
+        state = state.replace(env_state=s)
+        _, ts = w.step(KEY, state, jnp.zeros(3, jnp.int32), e.default_params)
+        hits = float(ts.reward_parts.success[0])
+        expected = 10.0 * hits + (float(ts.reward_parts.indep[0]) if name == "shaped" else 0.0)
+        np.testing.assert_allclose(ts.reward, expected, rtol=1e-6)  # shared by all predators
+        assert hits >= 1.0
+
+
+def test_escape_policy_runs_from_the_nearest_predator():
+    e = env()
+    landmarks = jnp.array([[-0.9, 0.9], [0.9, -0.9]])
+    # A predator just to the prey's left: the prey goes right (+x).
+    s = e.init_state(jnp.array([[-0.3, 0.0], [-0.9, -0.9], [-0.9, -0.5], [0.0, 0.0]]), landmarks)
+    assert int(jitted("prey_actions")(KEY, s)[0]) == RIGHT
+    # One above it: the prey goes down.
+    s = e.init_state(jnp.array([[0.0, 0.3], [-0.9, -0.9], [-0.9, -0.5], [0.0, 0.0]]), landmarks)
+    assert int(jitted("prey_actions")(KEY, s)[0]) == DOWN
+    # At the arena's right edge with a predator on its left: MPE's bound penalty stops it
+    # from running further out.
+    s = e.init_state(jnp.array([[0.85, 0.0], [-0.9, -0.9], [-0.9, -0.5], [1.05, 0.0]]),
+                     landmarks)
+    assert int(jitted("prey_actions")(KEY, s)[0]) in (UP, DOWN, LEFT)
+
+
+def test_episodes_truncate_and_metrics_accumulate():
+    e = env()
+    state, ts = jitted("reset")(KEY, e.default_params)
+    total = 0.0
+    for t in range(e.cfg.max_steps):
+        state, ts = jitted("step")(jax.random.fold_in(KEY, t), state, jnp.zeros(3, jnp.int32),
+                                   e.default_params)
+        total += float(ts.reward_parts.indep[0])
+        assert bool(ts.truncated) == (t == e.cfg.max_steps - 1)
+    np.testing.assert_allclose(float(ts.metrics["reward_shaped"]),
+                               10 * float(ts.metrics["collisions"]) + total, rtol=1e-5)
+
+
+def test_views_match_specs_and_layout():
+    e = env()
+    s = far_apart()
+    vec = jitted("grid")(s, e.default_params)["vec"]
+    spec = e.observation_spec("grid", e.default_params)["vec"]
+    assert vec.shape == spec.shape == (3, 4 + 2 * 2 + 2 * 3 + 2 * 1)
+    # Predator 1's vector: own vel, own pos, landmarks, others (pred 0, pred 2, prey), prey vel.
+    own = s.pos[1]
+    want = np.concatenate([s.vel[1], own, (s.landmarks - own).ravel(),
+                           (s.pos[jnp.array([0, 2, 3])] - own).ravel(), s.vel[3]])
+    np.testing.assert_allclose(vec[1], want)
+    img = jitted("pixels")(s, e.default_params)["rgb"]
+    spec = e.observation_spec("pixels", e.default_params)["rgb"]
+    assert img.shape == spec.shape == (3, 32, 32, 3) and img.dtype == jnp.uint8
+    chex.assert_trees_all_equal(img, e.view("pixels", s, e.default_params)["rgb"])  # jit == eager
+
+
+def _pixel_of(xy, size, extent):
+    col = int((xy[0] + extent) / (2 * extent) * size)
+    row = int((extent - xy[1]) / (2 * extent) * size)
+    return row, col
+
+
+def test_each_predator_sees_itself_in_its_own_colour():
+    e = env()
+    s = far_apart()
+    img = np.asarray(jitted("pixels")(s, e.default_params)["rgb"])
+    size, extent = e.cfg.image_size, e.cfg.view_extent
+    for i in range(3):
+        for j in range(3):
+            r, c = _pixel_of(np.asarray(s.pos[j]), size, extent)
+            want = COLOURS["self"] if i == j else COLOURS["predator"]
+            assert tuple(img[i, r, c]) == want, (i, j)
+        r, c = _pixel_of(np.asarray(s.pos[3]), size, extent)
+        assert tuple(img[i, r, c]) == COLOURS["prey"]
+        r, c = _pixel_of(np.asarray(s.landmarks[0]), size, extent)
+        assert tuple(img[i, r, c]) == COLOURS["landmark"]
+    # Only the self colour differs between the predators' images.
+    assert not np.array_equal(img[0], img[1])
+
+
+def test_raster_draws_discs_with_the_right_extent():
+    bg = jnp.zeros((40, 40, 3), jnp.uint8)
+    out = raster.draw_discs(jnp.array([[0.0, 0.0]]), jnp.array([0.5]),
+                            jnp.array([[255, 0, 0]], jnp.uint8), bg, extent=1.0)
+    red = np.asarray(out[..., 0] == 255)
+    # A disc of radius 0.5 of a 2x2 square: area ratio pi/16 of the image (plus a half-pixel rim).
+    assert abs(red.mean() - np.pi * (0.5 + 1 / 40) ** 2 / 4) < 0.01
+    # Pixel column 29's centre is at x = 0.475 (inside), column 31's at 0.575 (outside).
+    assert red[20, 20] and red[20, 29] and not red[0, 0] and not red[:, 31].any()
+
+
+def test_reset_eval_is_fixed_and_jit_traces_once():
+    e = env()
+    a, _ = jitted("reset_eval")(jnp.asarray(3), e.default_params)
+    b, _ = jitted("reset_eval")(jnp.asarray(3), e.default_params)
+    c, _ = jitted("reset_eval")(jnp.asarray(4), e.default_params)
+    chex.assert_trees_all_equal(a, b)
+    assert not np.allclose(a.pos, c.pos)
+    step = jax.jit(chex.assert_max_traces(n=1)(e.step))
+    state = a
+    for t in range(3):
+        state, _ = step(jax.random.fold_in(KEY, t), state, jnp.zeros(3, jnp.int32),
+                        e.default_params)
+
+
+def test_bad_configs_are_refused():
+    with pytest.raises(ValueError, match="prey policy"):
+        PredatorPreyConfig(prey_policy="clever")
+    with pytest.raises(ValueError, match="2 dt"):
+        PredatorPreyConfig(contact_timeconst=0.1)
+    assert PredatorPreyConfig(num_predators=6).prey_count == 2

@@ -1,0 +1,39 @@
+"""Smoke run of experiments/bench.py at toy sizes: every section runs, frames/s are counted from
+the work done, and the JSON and markdown reports are written."""
+
+import json
+import os
+import sys
+
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "experiments"))
+import bench  # noqa: E402
+
+
+def test_bench_writes_both_sections(tmp_path):
+    report = bench.main([
+        "--quick", "--world", "test", "--train-preset", "test", "--batch-sizes", "4",
+        "--image-sizes", "64", "--env-steps", "2", "--train-envs", "4", "--repeats", "1",
+        "--routines", "expert", "gridtopix", "--out", str(tmp_path), "--name", "toy",
+    ])
+    with open(tmp_path / "toy.json") as f:
+        on_disk = json.load(f)
+    assert on_disk == json.loads(json.dumps(report))
+    # One grid row and one pixels row per batch size.
+    assert [(r["view"], r["batch"]) for r in on_disk["env"]] == [("grid", 4), ("pixels", 4)]
+    for r in on_disk["env"]:
+        assert r["frames_per_s"] == pytest.approx(4 * 2 / r["median_s"])
+    assert [r["routine"] for r in on_disk["train"]] == ["expert", "gridtopix"]
+    for r in on_disk["train"]:
+        steps = r["updates"] * r["num_envs"] * r["rollout_len"]
+        assert r["frames_per_s"] == pytest.approx(steps / r["median_s"])
+        assert r["compile_s"] > 0
+    assert [r["view"] for r in on_disk["train"]] == ["grid", "pixels"]
+    md = (tmp_path / "toy.md").read_text()
+    assert "| gridtopix | pixels | 64 |" in md and on_disk["jax"] in md
+
+
+def test_bench_refuses_bad_sizes():
+    with pytest.raises(SystemExit):
+        bench.main(["--batch-sizes", "0"])

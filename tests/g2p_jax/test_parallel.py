@@ -1,0 +1,58 @@
+"""Data parallelism: the multi-device cases run in a subprocess with the CPU split into 4
+devices (see multidevice_cases.py); the one-device checks run here."""
+
+import os
+import subprocess
+import sys
+
+import jax
+import pytest
+from jax.sharding import PartitionSpec
+
+from g2p_jax.parallel import check_divisible, make_mesh, state_shardings
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def test_multidevice_cases_pass_on_four_cpu_devices():
+    env = {**os.environ, "JAX_PLATFORMS": "cpu",
+           "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") +
+                         " --xla_force_host_platform_device_count=4").strip()}
+    proc = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+         os.path.join(HERE, "multidevice_cases.py")],
+        env=env, cwd=os.path.dirname(os.path.dirname(HERE)), capture_output=True, text=True,
+        timeout=1200,
+    )
+    assert proc.returncode == 0, proc.stdout[-6000:] + proc.stderr[-3000:]
+    assert " passed" in proc.stdout and "failed" not in proc.stdout
+
+
+def test_one_device_mesh_and_clear_errors():
+    mesh = make_mesh(1)
+    assert mesh.shape == {"data": 1}
+    check_divisible(7, mesh)  # anything divides over one device
+    with pytest.raises(ValueError, match="asked for 0 devices"):
+        make_mesh(0)
+    with pytest.raises(ValueError, match=f"{jax.device_count()} are available"):
+        make_mesh(jax.device_count() + 1)
+
+
+def test_state_shardings_split_only_the_runner():
+    from toy_env import REWARD, Toy
+
+    from g2p_envs.core import wrap_for_training
+    from g2p_jax.networks import NetConfig
+    from g2p_jax.routines import TrainConfig, Trainer
+
+    env = wrap_for_training(Toy(), REWARD)
+    cfg = TrainConfig(routine="expert", total_steps=4 * 8 * 2, view="grid", num_envs=4,
+                      rollout_len=8, num_chunks=2, eval_fracs=(1.0,),
+                      net=NetConfig(encoder="mlp", num_actions=4, vector_keys=("vec",),
+                                    hidden_size=8))
+    state = Trainer(cfg, env, mesh=make_mesh(1)).init(jax.random.PRNGKey(0), env.default_params)
+    specs = state_shardings(state, make_mesh(1))
+    runner, rest = jax.tree.leaves(specs.runner), jax.tree.leaves(specs.replace(runner=None))
+    assert runner and rest
+    assert all(s.spec == PartitionSpec("data") for s in runner)
+    assert all(s.spec == PartitionSpec() for s in rest)

@@ -55,9 +55,12 @@ class TrainPreset:
 
 
 TRAIN_PRESETS = {
-    # 2 CPU cores: a 40x40 image and half-width convs.
-    "cpu": TrainPreset(steps=600_000, expert_steps=600_000, num_envs=64, rollout_len=50,
-                       image_size=40, conv_widths=(16, 32, 32), eval_fracs=(0.1, 0.5, 1.0)),
+    # 2 CPU cores: the expert gets the paper's 3M steps (2 min), the pixel routines 0.3M with a
+    # 32x32 image and quarter-width convs (at 40x40 and half width GridToPix ran at ~350
+    # steps/s, three images per step).
+    "cpu": TrainPreset(steps=300_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
+                       image_size=32, conv_widths=(8, 16, 16), num_minibatches=2,
+                       il_epochs=2, eval_fracs=(0.1, 0.5, 1.0)),
     # The paper's: 84x84, Nature-style CNN 32-64-64 (k4 s2), 3M steps.
     "paper": TrainPreset(steps=3_000_000, expert_steps=3_000_000, num_envs=512, rollout_len=50,
                          image_size=84, conv_widths=None),

@@ -56,3 +56,42 @@ def test_state_shardings_split_only_the_runner():
     assert runner and rest
     assert all(s.spec == PartitionSpec("data") for s in runner)
     assert all(s.spec == PartitionSpec() for s in rest)
+
+
+MULTIHOST = r"""
+import socket, sys
+import jax
+# One process of a (one-process) multi-host job, as on a cluster: initialise first.
+with socket.socket() as s:
+    s.bind(("localhost", 0))
+    port = s.getsockname()[1]
+jax.distributed.initialize(coordinator_address=f"localhost:{port}", num_processes=1,
+                           process_id=0)
+sys.path.insert(0, sys.argv[1])
+from toy_env import REWARD, Toy
+from g2p_envs.core import wrap_for_training
+from g2p_jax.networks import NetConfig
+from g2p_jax.parallel import make_mesh
+from g2p_jax.routines import TrainConfig
+from g2p_jax.runner import run
+env = wrap_for_training(Toy(), REWARD)
+cfg = TrainConfig(routine="expert", total_steps=8 * 8 * 2, view="grid", num_envs=8,
+                  rollout_len=8, num_chunks=2, eval_fracs=(1.0,), shuffle_groups=4,
+                  net=NetConfig(encoder="mlp", num_actions=4, vector_keys=("vec",),
+                                hidden_size=8))
+mesh = make_mesh()
+out = run(cfg, env, env.default_params, sys.argv[2], progress=False, mesh=mesh)
+print("processes", jax.process_count(), "devices", mesh.size, "success",
+      out["@100%"]["success"])
+"""
+
+
+def test_multihost_entry_point_runs_as_one_process(tmp_path):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu",
+           "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") +
+                         " --xla_force_host_platform_device_count=4").strip()}
+    proc = subprocess.run([sys.executable, "-c", MULTIHOST, os.path.dirname(HERE),
+                           str(tmp_path / "run")], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert "processes 1 devices 4 success" in proc.stdout

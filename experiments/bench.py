@@ -117,6 +117,51 @@ def bench_env(task: PointNav, view: str, batch: int, steps: int, repeats: int) -
     return res
 
 
+def bench_mpe(batch: int, steps: int, repeats: int, num_predators: int = 3) -> dict:
+    """Env steps/s of our MJX predator-prey against JaxMARL's MPE_simple_tag_v3 (pure JAX),
+    same batch, same uniform random actions for every agent (our prey made random too), both
+    stepping without rendering inside one jitted ``lax.scan``."""
+    import jaxmarl  # a test-only dependency (dev extra)
+
+    from g2p_envs.predator_prey import PredatorPrey, PredatorPreyConfig
+
+    ours = PredatorPrey(PredatorPreyConfig(num_predators=num_predators, prey_policy="random"))
+    theirs = jaxmarl.make("MPE_simple_tag_v3", num_adversaries=num_predators,
+                          num_good_agents=ours.num_prey)
+    params = ours.default_params
+    n_all = ours.cfg.num_agents_total
+
+    def run_ours(key):
+        state, _ = jax.vmap(ours.reset, in_axes=(0, None))(jax.random.split(key, batch), params)
+
+        def body(state, key):
+            action = jax.random.randint(key, (batch, num_predators), 0, 5)
+            state, ts = jax.vmap(ours.step, in_axes=(0, 0, 0, None))(
+                jax.random.split(key, batch), state, action, params)
+            return state, ts.reward_parts.success.sum()
+
+        return jax.lax.scan(body, state, jax.random.split(key, steps))[1].sum()
+
+    def run_theirs(key):
+        _, state = jax.vmap(theirs.reset)(jax.random.split(key, batch))
+
+        def body(state, key):
+            action = jax.random.randint(key, (batch, n_all), 0, 5)
+            acts = {a: action[:, i] for i, a in enumerate(theirs.agents)}
+            _, state, reward, _, _ = jax.vmap(theirs.step_env)(
+                jax.random.split(key, batch), state, acts)
+            return state, reward[theirs.adversaries[0]].sum()
+
+        return jax.lax.scan(body, state, jax.random.split(key, steps))[1].sum()
+
+    res_ours = time_call(jax.jit(run_ours), (jax.random.key(0),), repeats)
+    res_theirs = time_call(jax.jit(run_theirs), (jax.random.key(0),), repeats)
+    ours_fps = batch * steps / res_ours["median_s"]
+    theirs_fps = batch * steps / res_theirs["median_s"]
+    return {"ours_steps_per_s": ours_fps, "jaxmarl_steps_per_s": theirs_fps,
+            "ratio": ours_fps / theirs_fps, "ours": res_ours, "jaxmarl": res_theirs}
+
+
 def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
                 updates: int, repeats: int, devices: int = 1) -> dict:
     """Environment frames/s of ``updates`` training updates of ``routine`` (one jitted chunk)
@@ -185,6 +230,18 @@ def markdown(report: dict) -> str:
                          f"{r['frames_per_s']:,.0f} | {r['compile_s']:.1f} | "
                          f"{mb(r['compiled_bytes'])} |")
         lines.append("")
+    if report.get("mpe"):
+        lines += ["## Predator-prey env: ours (MJX) vs JaxMARL MPE_simple_tag_v3", "",
+                  "| predators | batch | ours steps/s | JaxMARL steps/s | ratio ours / JaxMARL |",
+                  "|---|---|---|---|---|"]
+        for r in report["mpe"]:
+            if "error" in r:
+                lines.append(f"| {r['predators']} | {r['batch']:,} | failed: "
+                             f"{r['error'][:80]} | | |")
+                continue
+            lines.append(f"| {r['predators']} | {r['batch']:,} | {r['ours_steps_per_s']:,.0f} | "
+                         f"{r['jaxmarl_steps_per_s']:,.0f} | {r['ratio']:.2f} |")
+        lines.append("")
     if report.get("train"):
         lines += ["## Training end to end (env frames/s; compile excluded)", "",
                   "| routine | view | image | devices | envs x steps | frames/s | scaling eff. | "
@@ -207,7 +264,8 @@ def markdown(report: dict) -> str:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--sections", nargs="+", default=["env", "train"], choices=["env", "train"])
+    p.add_argument("--sections", nargs="+", default=["env", "train", "mpe"],
+                   choices=["env", "train", "mpe"])
     p.add_argument("--world", default=None, choices=sorted(PRESETS),
                    help="PointNav world preset (default: paper, or test with --quick)")
     p.add_argument("--train-preset", default=None, choices=sorted(pn.TRAIN_PRESETS),
@@ -251,6 +309,7 @@ def main(argv: list[str] | None = None) -> dict:
         "python": platform.python_version(), "repeats": args.repeats,
         "command": " ".join(["python", "experiments/bench.py", *given]),
         "world": args.world, "train_preset": args.train_preset, "env": [], "train": [],
+        "mpe": [],
     }
     os.makedirs(args.out, exist_ok=True)
     stem = os.path.join(args.out, args.name or device_slug())
@@ -261,14 +320,16 @@ def main(argv: list[str] | None = None) -> dict:
         with open(stem + ".md", "w") as f:
             f.write(markdown(report))
 
-    t = time.perf_counter()
-    base = PointNav(PRESETS[args.world])
-    report["world_build_s"] = time.perf_counter() - t
-    print(f"built the {args.world} world in {report['world_build_s']:.1f}s", file=sys.stderr,
-          flush=True)
+    built: list[PointNav] = []
 
     def world(image_size: int) -> PointNav:
-        return base.with_views(image_size=image_size)
+        if not built:  # built once, on first use (the paper world takes a while)
+            t = time.perf_counter()
+            built.append(PointNav(PRESETS[args.world]))
+            report["world_build_s"] = time.perf_counter() - t
+            print(f"built the {args.world} world in {report['world_build_s']:.1f}s",
+                  file=sys.stderr, flush=True)
+        return built[0].with_views(image_size=image_size)
 
     def env_section():
         cases = [("grid", args.image_sizes[0])] + [("pixels", s) for s in args.image_sizes]
@@ -304,8 +365,19 @@ def main(argv: list[str] | None = None) -> dict:
                       flush=True)
                 save()
 
+    def mpe_section():
+        for predators in (3, 6):
+            for batch in args.batch_sizes:
+                row = {"predators": predators, "batch": batch, "steps": args.env_steps,
+                       **guarded(bench_mpe, batch, args.env_steps, args.repeats, predators)}
+                report["mpe"].append(row)
+                shown = row.get("error") or (f"ours {row['ours_steps_per_s']:,.0f} vs JaxMARL "
+                                             f"{row['jaxmarl_steps_per_s']:,.0f} steps/s")
+                print(f"mpe n={predators} batch {batch}: {shown}", file=sys.stderr, flush=True)
+                save()
+
     for section in args.sections:  # in the order given
-        {"env": env_section, "train": train_section}[section]()
+        {"env": env_section, "train": train_section, "mpe": mpe_section}[section]()
     save()
     print(markdown(report))
     return report

@@ -13,7 +13,8 @@ import bench  # noqa: E402
 
 def test_bench_writes_both_sections(tmp_path):
     report = bench.main([
-        "--quick", "--world", "test", "--train-preset", "test", "--batch-sizes", "4",
+        "--quick", "--sections", "env", "train", "--world", "test", "--train-preset", "test",
+        "--batch-sizes", "4",
         "--image-sizes", "64", "--env-steps", "2", "--train-envs", "4", "--repeats", "1",
         "--routines", "expert", "gridtopix", "--out", str(tmp_path), "--name", "toy",
     ])
@@ -32,6 +33,17 @@ def test_bench_writes_both_sections(tmp_path):
     assert [r["view"] for r in on_disk["train"]] == ["grid", "pixels"]
     md = (tmp_path / "toy.md").read_text()
     assert "| gridtopix | pixels | 64 |" in md and on_disk["jax"] in md
+
+
+def test_mpe_section_times_ours_against_jaxmarl(tmp_path):
+    report = bench.main(["--sections", "mpe", "--batch-sizes", "4", "--env-steps", "2",
+                         "--repeats", "1", "--out", str(tmp_path), "--name", "mpe"])
+    assert [(r["predators"], r["batch"]) for r in report["mpe"]] == [(3, 4), (6, 4)]
+    for r in report["mpe"]:
+        assert r["ours_steps_per_s"] == pytest.approx(4 * 2 / r["ours"]["median_s"])
+        assert r["ratio"] == pytest.approx(r["ours_steps_per_s"] / r["jaxmarl_steps_per_s"])
+    assert "MPE_simple_tag_v3" in (tmp_path / "mpe.md").read_text()
+    assert not report["env"] and not report["train"]
 
 
 def test_bench_refuses_bad_sizes():

@@ -91,6 +91,8 @@ class TrainConfig:
             raise ValueError(f"unknown routine {self.routine!r}; choose from {ROUTINES}")
         if self.total_steps <= 0 or self.num_envs <= 0 or self.rollout_len <= 0:
             raise ValueError("total_steps, num_envs and rollout_len must be positive")
+        if self.shuffle_groups < 1:
+            raise ValueError("shuffle_groups must be >= 1")
         for frac in self.eval_fracs:
             if abs(frac * self.num_chunks - round(frac * self.num_chunks)) > 1e-6 or frac <= 0:
                 raise ValueError(f"eval fraction {frac} is not a multiple of 1/{self.num_chunks}")

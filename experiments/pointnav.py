@@ -25,7 +25,14 @@ import time
 from g2p_envs.core import wrap_for_training
 from g2p_envs.pointnav import PRESETS, REWARD_STRUCTURES, PointNav
 from g2p_jax.distill import ILConfig
-from g2p_jax.experiment import device_name, load_summary, load_teacher, run_and_record
+from g2p_jax.experiment import (
+    add_run_arguments,
+    check_run_arguments,
+    device_name,
+    load_summary,
+    load_teacher,
+    run_and_record,
+)
 from g2p_jax.networks import NetConfig
 from g2p_jax.parallel import make_mesh
 from g2p_jax.ppo import PPOConfig
@@ -157,24 +164,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="one routine, or 'main' (expert, gridtopix, directpix) or 'all'")
     p.add_argument("--reward", default="terminal", choices=sorted(REWARD_STRUCTURES))
     p.add_argument("--preset", default="cpu-small", choices=sorted(TRAIN_PRESETS))
-    p.add_argument("--steps", type=int, default=None,
-                   help="environment-step budget of every routine run (default: the preset's)")
-    p.add_argument("--seed", type=int, default=0, help="training seed (scenes are fixed)")
-    p.add_argument("--teacher", default=None,
-                   help="run dir or checkpoint of a grid expert (default: this preset's expert)")
-    p.add_argument("--results", default="results", help="root of the committed outputs")
-    p.add_argument("--runs", default="runs", help="root of checkpoints (not committed)")
-    p.add_argument("--fresh", action="store_true", help="discard checkpoints instead of resuming")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
-    p.add_argument("--devices", type=int, default=1,
-                   help="split the environment batch over this many local devices (0: all)")
+    add_run_arguments(p)
     args = p.parse_args(argv)
-    if args.devices < 0:
-        p.error("--devices must be >= 0")
-    if args.steps is not None and args.steps <= 0:
-        p.error("--steps must be positive")
-    if args.teacher is not None and not os.path.exists(args.teacher):
-        p.error(f"--teacher {args.teacher} does not exist")
+    check_run_arguments(p, args)
     return args
 
 

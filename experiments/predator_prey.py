@@ -26,7 +26,14 @@ import time
 from g2p_envs.core import wrap_for_training
 from g2p_envs.predator_prey import PRESETS, REWARD_STRUCTURES, PredatorPrey
 from g2p_jax.distill import ILConfig
-from g2p_jax.experiment import device_name, load_summary, load_teacher, run_and_record
+from g2p_jax.experiment import (
+    add_run_arguments,
+    check_run_arguments,
+    device_name,
+    load_summary,
+    load_teacher,
+    run_and_record,
+)
 from g2p_jax.networks import NetConfig
 from g2p_jax.parallel import make_mesh
 from g2p_jax.ppo import PPOConfig
@@ -130,22 +137,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--reward", default="shaped", choices=sorted(REWARD_STRUCTURES))
     p.add_argument("--n", type=int, default=3, help="number of predators (prey: n // 3)")
     p.add_argument("--preset", default="cpu", choices=sorted(TRAIN_PRESETS))
-    p.add_argument("--steps", type=int, default=None)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--teacher", default=None, help="run dir of a grid expert (default: ours)")
-    p.add_argument("--results", default="results")
-    p.add_argument("--runs", default="runs")
-    p.add_argument("--fresh", action="store_true", help="discard checkpoints instead of resuming")
-    p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--devices", type=int, default=1,
-                   help="split the environment batch over this many local devices (0: all)")
+    add_run_arguments(p)
     args = p.parse_args(argv)
+    check_run_arguments(p, args)
     if args.n < 3:
         p.error("--n must be at least 3 (n // 3 prey)")
-    if args.steps is not None and args.steps <= 0:
-        p.error("--steps must be positive")
-    if args.teacher is not None and not os.path.exists(args.teacher):
-        p.error(f"--teacher {args.teacher} does not exist")
     return args
 
 

@@ -4,6 +4,7 @@ config files, a table and the learning-curve plot."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -21,6 +22,32 @@ from g2p_jax.checkpoint import load_policy
 from g2p_jax.rollout import Teacher, policy_teacher
 from g2p_jax.routines import TrainConfig
 from g2p_jax.runner import run
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The options every experiment script shares: --steps, --seed, --teacher, --results,
+    --runs, --fresh, --no-progress, --devices."""
+    p.add_argument("--steps", type=int, default=None,
+                   help="environment-step budget of every routine run (default: the preset's)")
+    p.add_argument("--seed", type=int, default=0, help="training seed")
+    p.add_argument("--teacher", default=None,
+                   help="run dir or checkpoint of a grid expert (default: this preset's expert)")
+    p.add_argument("--results", default="results", help="root of the committed outputs")
+    p.add_argument("--runs", default="runs", help="root of checkpoints (not committed)")
+    p.add_argument("--fresh", action="store_true", help="discard checkpoints instead of resuming")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    p.add_argument("--devices", type=int, default=1,
+                   help="split the environment batch over this many local devices (0: all)")
+
+
+def check_run_arguments(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Clear errors (``p.error``) for bad values of :func:`add_run_arguments`' options."""
+    if args.devices < 0:
+        p.error("--devices must be >= 0")
+    if args.steps is not None and args.steps <= 0:
+        p.error("--steps must be positive")
+    if args.teacher is not None and not os.path.exists(args.teacher):
+        p.error(f"--teacher {args.teacher} does not exist")
 
 
 def device_name() -> str:

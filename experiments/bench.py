@@ -187,7 +187,6 @@ def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: 
     res = time_call(trainer.chunk(0), (state, params, teacher_params), repeats)
     res["frames_per_s"] = cfg.updates_per_chunk * steps_per_update / res["median_s"]
     res["num_envs"] = cfg.num_envs
-    res["devices"] = devices
     res["rollout_len"] = cfg.rollout_len
     res["updates"] = cfg.updates_per_chunk
     res["view"] = cfg.view
@@ -245,7 +244,7 @@ def markdown(report: dict) -> str:
     if report.get("train"):
         lines += ["## Training end to end (env frames/s; compile excluded)", "",
                   "| routine | view | image | devices | envs x steps | frames/s | scaling eff. | "
-                  "compile s | compiled MiB | peak MiB |",
+                  "compile s | compiled MiB | process peak MiB so far |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for r in report["train"]:
             if "error" in r:

@@ -18,7 +18,6 @@ import argparse
 import dataclasses
 import os
 import shlex
-import shutil
 import sys
 import time
 
@@ -30,14 +29,14 @@ from g2p_jax.experiment import (
     check_run_arguments,
     device_name,
     load_summary,
-    load_teacher,
+    mesh_for,
+    prepare_run,
     run_and_record,
 )
 from g2p_jax.networks import NetConfig
-from g2p_jax.parallel import make_mesh
 from g2p_jax.ppo import PPOConfig
 from g2p_jax.rollout import oracle_teacher
-from g2p_jax.routines import NEEDS_TEACHER, ROUTINES, TrainConfig
+from g2p_jax.routines import ROUTINES, TrainConfig
 
 # Routine groups accepted by --routine besides the single routines.
 GROUPS = {
@@ -188,9 +187,8 @@ def main(argv: list[str] | None = None) -> dict:
           file=sys.stderr)
 
     summary = load_summary(results_dir, command)
-    mesh = None
-    if args.devices != 1:
-        mesh = make_mesh(args.devices or None)
+    mesh = mesh_for(args.devices)
+    if mesh is not None:
         summary["devices"] = mesh.size
 
     def table(summary: dict) -> str:
@@ -200,18 +198,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     for routine in routines:
         cfg = train_config(routine, preset, args.steps, args.seed)
-        run_dir = os.path.join(runs_dir, routine)
-        if args.fresh and os.path.isdir(run_dir):
-            shutil.rmtree(run_dir)
-        teacher = None
-        teacher_path = None
-        if routine in NEEDS_TEACHER:
-            teacher_path = args.teacher or os.path.join(runs_dir, "expert")
-            if not os.path.exists(teacher_path):
-                raise SystemExit(f"{routine} needs a grid expert: run --routine expert first or "
-                                 "pass --teacher PATH")
-            teacher = load_teacher(env, teacher_path)
-        elif routine == "shortest_path_il":
+        run_dir, teacher, teacher_path = prepare_run(routine, runs_dir, args, env)
+        if routine == "shortest_path_il":
             teacher = oracle_teacher(env, task.num_actions)
         run_and_record(cfg, env, env_params, summary, results_dir, run_dir, command,
                        metrics=("spl", "success"), teacher=teacher, teacher_path=teacher_path,

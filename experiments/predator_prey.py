@@ -19,7 +19,6 @@ import argparse
 import dataclasses
 import os
 import shlex
-import shutil
 import sys
 import time
 
@@ -31,13 +30,13 @@ from g2p_jax.experiment import (
     check_run_arguments,
     device_name,
     load_summary,
-    load_teacher,
+    mesh_for,
+    prepare_run,
     run_and_record,
 )
 from g2p_jax.networks import NetConfig
-from g2p_jax.parallel import make_mesh
 from g2p_jax.ppo import PPOConfig
-from g2p_jax.routines import NEEDS_TEACHER, TrainConfig
+from g2p_jax.routines import TrainConfig
 
 ROUTINES = ("expert", "gridtopix", "gridtopix_then_directpix", "directpix")
 
@@ -162,24 +161,14 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"built predator-prey n={args.n} in {time.perf_counter() - t0:.1f}s on "
           f"{device_name()}", file=sys.stderr)
     summary = load_summary(results_dir, command)
-    mesh = None if args.devices == 1 else make_mesh(args.devices or None)
+    mesh = mesh_for(args.devices)
     for routine in routines:
         cfg = train_config(routine, preset, args.steps, args.seed)
-        run_dir = os.path.join(runs_dir, routine)
-        if args.fresh and os.path.isdir(run_dir):
-            shutil.rmtree(run_dir)
-        teacher, teacher_path = None, None
-        if routine in NEEDS_TEACHER:
-            teacher_path = args.teacher or os.path.join(runs_dir, "expert")
-            if not os.path.exists(teacher_path):
-                raise SystemExit(f"{routine} needs a grid expert: run --routine expert first or "
-                                 "pass --teacher PATH")
-            teacher = load_teacher(env, teacher_path)
+        run_dir, teacher, teacher_path = prepare_run(routine, runs_dir, args, env)
         # The env reports both structures' sums; "reward" is the one trained on.
         run_and_record(cfg, env, task.default_params, summary, results_dir, run_dir, command,
                        metrics={"reward": f"reward_{args.reward}", "collisions": "collisions"},
-                       teacher=teacher,
-                       teacher_path=teacher_path,
+                       teacher=teacher, teacher_path=teacher_path,
                        run_info={"preset": args.preset, "reward": args.reward, "n": args.n},
                        progress=not args.no_progress, mesh=mesh,
                        table=lambda s: summary_table(s, args.n, args.reward),

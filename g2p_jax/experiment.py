@@ -19,8 +19,9 @@ from jax.sharding import Mesh
 
 from g2p_envs.core import Env
 from g2p_jax.checkpoint import load_policy
+from g2p_jax.parallel import make_mesh
 from g2p_jax.rollout import Teacher, policy_teacher
-from g2p_jax.routines import TrainConfig
+from g2p_jax.routines import NEEDS_TEACHER, TrainConfig
 from g2p_jax.runner import run
 
 
@@ -64,6 +65,29 @@ def load_teacher(env: Env, path: str) -> Teacher:
     policy = load_policy(path)
     return policy_teacher(env, policy.view, policy.network.apply, policy.params,
                           policy.initial_carry(1).shape[-1])
+
+
+def mesh_for(devices: int) -> Mesh | None:
+    """The ``--devices`` option as a mesh: None for 1 (the plain one-device path), all local
+    devices for 0."""
+    return None if devices == 1 else make_mesh(devices or None)
+
+
+def prepare_run(routine: str, runs_dir: str, args: argparse.Namespace, env: Env
+                ) -> tuple[str, Teacher | None, str | None]:
+    """``(run_dir, teacher, teacher_path)`` of one routine: the run directory (emptied under
+    ``--fresh``) and, for routines that imitate a grid expert, that expert (``--teacher`` or
+    this preset's own ``expert`` run), with a clear exit when there is none yet."""
+    run_dir = os.path.join(runs_dir, routine)
+    if args.fresh and os.path.isdir(run_dir):
+        shutil.rmtree(run_dir)
+    if routine not in NEEDS_TEACHER:
+        return run_dir, None, None
+    teacher_path = args.teacher or os.path.join(runs_dir, "expert")
+    if not os.path.exists(teacher_path):
+        raise SystemExit(f"{routine} needs a grid expert: run --routine expert first or "
+                         "pass --teacher PATH")
+    return run_dir, load_teacher(env, teacher_path), teacher_path
 
 
 def load_summary(results_dir: str, command: str) -> dict:

@@ -62,8 +62,8 @@ class TrainPreset:
 
 TRAIN_PRESETS = {
     # 2 CPU cores: the expert gets the paper's 3M steps (2 min), the pixel routines 0.3M with a
-    # 32x32 image and quarter-width convs (at 40x40 and half width GridToPix ran at ~350
-    # steps/s, three images per step).
+    # 32x32 image and quarter-width convs (at 40x40 and half width GridToPix's first chunk,
+    # compile included, ran at 347 steps/s and the next took over 45 s for 28.8k steps).
     "cpu": TrainPreset(steps=300_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
                        image_size=32, conv_widths=(8, 16, 16), num_minibatches=2,
                        il_epochs=2, eval_fracs=(0.1, 0.5, 1.0)),

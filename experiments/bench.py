@@ -34,10 +34,12 @@ import pointnav as pn  # noqa: E402  (the PointNav script's presets and configs)
 
 from g2p_envs.core import wrap_for_training  # noqa: E402
 from g2p_envs.pointnav import PRESETS, REWARD_STRUCTURES, PointNav  # noqa: E402
+from g2p_jax.distill import distill_loss_fn  # noqa: E402
 from g2p_jax.experiment import device_name  # noqa: E402
 from g2p_jax.networks import ActorCritic, init_params  # noqa: E402
 from g2p_jax.parallel import make_mesh  # noqa: E402
-from g2p_jax.rollout import policy_teacher  # noqa: E402
+from g2p_jax.ppo import ppo_batch, ppo_loss_fn  # noqa: E402
+from g2p_jax.rollout import policy_teacher, rollout  # noqa: E402
 from g2p_jax.routines import Trainer  # noqa: E402
 
 
@@ -63,6 +65,21 @@ def compiled_bytes(compiled: Any) -> int | None:
         return None
 
 
+def compiled_cost(compiled: Any) -> dict:
+    """XLA's FLOP and memory-traffic counts of one compiled executable: ``{"flops",
+    "bytes_accessed"}`` (empty where the backend gives none). XLA counts a ``while`` body (every
+    ``lax.scan``) once, not once per trip, so only loop-free functions give whole counts."""
+    try:
+        cost = compiled.cost_analysis()
+    except Exception:  # not every backend reports it
+        return {}
+    if isinstance(cost, (list, tuple)):  # older jax: one dict per computation
+        cost = cost[0] if cost else {}
+    if not cost or "flops" not in cost:
+        return {}
+    return {"flops": float(cost["flops"]), "bytes_accessed": float(cost.get("bytes accessed", 0))}
+
+
 def time_call(fn: Callable, args: tuple, repeats: int) -> dict:
     """Compile ``fn`` (a jitted function) on ``args``, run it once to warm up, then
     ``repeats`` times; returns seconds (median, all), compile seconds and memory."""
@@ -82,6 +99,7 @@ def time_call(fn: Callable, args: tuple, repeats: int) -> dict:
         "times_s": times,
         "compile_s": compile_s,
         "compiled_bytes": compiled_bytes(compiled),
+        **compiled_cost(compiled),
     }
 
 
@@ -162,16 +180,17 @@ def bench_mpe(batch: int, steps: int, repeats: int, num_predators: int = 3) -> d
             "ratio": ours_fps / theirs_fps, "ours": res_ours, "jaxmarl": res_theirs}
 
 
-def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
-                updates: int, repeats: int, devices: int = 1) -> dict:
-    """Environment frames/s of ``updates`` training updates of ``routine`` (one jitted chunk)
-    with ``num_envs`` environments split over ``devices`` local devices.
+def train_setup(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
+                updates: int, devices: int = 1, compute_dtype: str = "float32"):
+    """``(config, trainer, state, env_params, teacher_params)`` for timing ``updates`` updates
+    of ``routine`` with ``num_envs`` environments split over ``devices`` local devices.
     GridToPix's teacher is a randomly initialised grid network of the preset's sizes: its cost,
     not its skill, is what is measured."""
     env = wrap_for_training(task, REWARD_STRUCTURES["terminal"])
     params = task.default_params
     preset = dataclasses.replace(preset, num_envs=num_envs)
     cfg = pn.train_config(routine, preset, None, 0)
+    cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, compute_dtype=compute_dtype))
     steps_per_update = cfg.num_envs * cfg.rollout_len
     cfg = dataclasses.replace(cfg, total_steps=steps_per_update * updates * cfg.num_chunks,
                               shuffle_groups=devices)
@@ -184,13 +203,94 @@ def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: 
     trainer = Trainer(cfg, env, teacher, mesh=make_mesh(devices) if devices > 1 else None)
     state = trainer.init(jax.random.key(0), params)
     params, teacher_params = trainer.replicate(params), trainer.replicate(teacher_params)
+    return cfg, trainer, state, params, teacher_params
+
+
+def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
+                updates: int, repeats: int, devices: int = 1) -> dict:
+    """Environment frames/s of ``updates`` training updates of ``routine`` (one jitted chunk)
+    with ``num_envs`` environments split over ``devices`` local devices."""
+    cfg, trainer, state, params, teacher_params = train_setup(
+        task, routine, preset, num_envs, updates, devices)
     res = time_call(trainer.chunk(0), (state, params, teacher_params), repeats)
-    res["frames_per_s"] = cfg.updates_per_chunk * steps_per_update / res["median_s"]
+    res["frames_per_s"] = cfg.updates_per_chunk * cfg.steps_per_update / res["median_s"]
     res["num_envs"] = cfg.num_envs
     res["rollout_len"] = cfg.rollout_len
     res["updates"] = cfg.updates_per_chunk
     res["view"] = cfg.view
     return res
+
+
+def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
+                  updates: int, repeats: int, compute_dtype: str = "float32") -> dict:
+    """Where one training update's time goes, and at what rate it computes.
+
+    Times, each a median of ``repeats`` jitted calls: a whole update (from a chunk of
+    ``updates``), its rollout alone (``rollout_len`` steps of env step + view + policy forward),
+    and one minibatch's loss gradient. The rest of the update (``sgd_s - sgd_grad_s``) is the
+    optimiser, the minibatch gathers and GAE. FLOPs and bytes come from XLA's cost analysis of
+    loop-free functions (one policy forward over the batch, one minibatch gradient), scaled by
+    how often an update runs them, so rates are achieved FLOP/s and bytes/s of each phase.
+    """
+    cfg, trainer, state, env_params, teacher_params = train_setup(
+        task, routine, preset, num_envs, updates, 1, compute_dtype)
+    kind, _, _ = cfg.phase_of_chunk(0)
+    full = time_call(trainer.chunk(0), (state, env_params, teacher_params), repeats)
+    update_s = full["median_s"] / cfg.updates_per_chunk
+
+    def collect(state, env_params, teacher_params):
+        extra = {}
+        if kind == "il":
+            extra = dict(teacher=trainer.teacher, teacher_params=(teacher_params, env_params),
+                         teacher_prob=0.5)
+        return rollout(trainer.env, env_params, cfg.view, trainer.apply, state.params,
+                       state.runner, state.key, cfg.rollout_len, **extra)
+
+    collect = jax.jit(collect)
+    roll = time_call(collect, (state, env_params, teacher_params), repeats)
+    _, tr = collect(state, env_params, teacher_params)
+
+    # One policy forward over the batch (the rollout runs it rollout_len times).
+    step_obs = jax.tree.map(lambda x: x[0], tr.obs)
+    fwd = time_call(jax.jit(trainer.apply), (state.params, step_obs, state.runner.carry,
+                                             tr.start[0]), repeats)
+    # One minibatch's gradient (the update runs epochs x minibatches of them).
+    if kind == "rl":
+        ppo = cfg.ppo
+        loss_fn = ppo_loss_fn(trainer.network, ppo, jnp.asarray(ppo.clip))
+        data = ppo_batch(tr, jnp.zeros(tr.value.shape[1:]), ppo)
+        epochs, minibatches = ppo.num_epochs, ppo.num_minibatches
+    else:
+        loss_fn = distill_loss_fn(trainer.network)
+        data = tr._replace(ep_done=None, ep_metrics=None)
+        epochs, minibatches = cfg.il.num_epochs, cfg.il.num_minibatches
+    size = state.runner.carry.shape[0] // minibatches
+    minibatch = (state.runner.carry[:size], jax.tree.map(lambda x: x[:, :size], data))
+    grad = time_call(jax.jit(jax.value_and_grad(loss_fn, has_aux=True)),
+                     (state.params, minibatch), repeats)
+
+    grads_per_update = epochs * minibatches
+    sgd_s = update_s - roll["median_s"]
+    out = {
+        "routine": routine, "compute_dtype": compute_dtype, "num_envs": cfg.num_envs,
+        "rollout_len": cfg.rollout_len, "image_size": task.cfg.image_size,
+        "frames_per_s": cfg.steps_per_update / update_s, "compile_s": full["compile_s"],
+        "compiled_bytes": full["compiled_bytes"], "update_s": update_s,
+        "rollout_s": roll["median_s"], "sgd_s": sgd_s,
+        "sgd_grad_s": grad["median_s"] * grads_per_update, "grads_per_update": grads_per_update,
+    }
+    if "flops" in fwd and "flops" in grad:
+        rollout_flops = fwd["flops"] * cfg.rollout_len
+        sgd_flops = grad["flops"] * grads_per_update
+        out.update(
+            flops_per_step=(rollout_flops + sgd_flops) / cfg.steps_per_update,
+            rollout_tflops=rollout_flops / roll["median_s"] / 1e12,
+            grad_tflops=grad["flops"] / grad["median_s"] / 1e12,
+            grad_tb_per_s=grad["bytes_accessed"] / grad["median_s"] / 1e12,
+            grad_flops_per_byte=grad["flops"] / max(grad["bytes_accessed"], 1.0),
+            update_tflops=(rollout_flops + sgd_flops) / update_s / 1e12,
+        )
+    return out
 
 
 def guarded(fn: Callable, *args) -> dict:
@@ -258,13 +358,41 @@ def markdown(report: dict) -> str:
                          f"{r['compile_s']:.1f} | {mb(r['compiled_bytes'])} | "
                          f"{mb(r.get('peak_bytes'))} |")
         lines.append("")
+    if report.get("profile"):
+        lines += ["## Profile of one training update", "",
+                  "Time per update split into the rollout (env step + view + policy forward) "
+                  "and SGD (everything else); `grads` is the minibatch gradients alone. FLOPs "
+                  "and bytes are XLA's cost analysis of one policy forward and one minibatch "
+                  "gradient, scaled by how often an update runs them.", "",
+                  "| routine | compute | envs x steps | frames/s | update s | rollout | SGD | "
+                  "of which grads | GFLOP/step | rollout TFLOP/s | grad TFLOP/s | grad TB/s | "
+                  "grad FLOP/byte |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+
+        def f(r, key, fmt):
+            return "-" if r.get(key) is None else format(r[key], fmt)
+
+        for r in report["profile"]:
+            if "error" in r:
+                lines.append(f"| {r['routine']} | {r['compute_dtype']} | failed: "
+                             f"{r['error'][:80]} |" + " |" * 10)
+                continue
+            u = r["update_s"]
+            gflop = None if "flops_per_step" not in r else r["flops_per_step"] / 1e9
+            lines.append(
+                f"| {r['routine']} | {r['compute_dtype']} | {r['num_envs']:,} x "
+                f"{r['rollout_len']} | {r['frames_per_s']:,.0f} | {u:.3f} | "
+                f"{r['rollout_s'] / u:.0%} | {r['sgd_s'] / u:.0%} | {r['sgd_grad_s'] / u:.0%} | "
+                f"{'-' if gflop is None else f'{gflop:.3f}'} | {f(r, 'rollout_tflops', '.1f')} | "
+                f"{f(r, 'grad_tflops', '.1f')} | {f(r, 'grad_tb_per_s', '.2f')} | "
+                f"{f(r, 'grad_flops_per_byte', '.0f')} |")
+        lines.append("")
     return "\n".join(lines)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sections", nargs="+", default=["env", "train", "mpe"],
-                   choices=["env", "train", "mpe"])
+                   choices=["env", "train", "mpe", "profile"])
     p.add_argument("--world", default=None, choices=sorted(PRESETS),
                    help="PointNav world preset (default: paper, or test with --quick)")
     p.add_argument("--train-preset", default=None, choices=sorted(pn.TRAIN_PRESETS),
@@ -278,6 +406,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--train-image", type=int, default=64, help="camera size when training")
     p.add_argument("--updates", type=int, default=None, help="updates per timed train call")
     p.add_argument("--routines", nargs="+", default=["expert", "directpix", "gridtopix"])
+    p.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"],
+                   choices=["float32", "bfloat16"], help="compute dtypes the profile compares")
     p.add_argument("--devices", type=int, nargs="+", default=[1],
                    help="device counts of the training benchmark (fixed batch per device)")
     p.add_argument("--repeats", type=int, default=None)
@@ -308,7 +438,7 @@ def main(argv: list[str] | None = None) -> dict:
         "python": platform.python_version(), "repeats": args.repeats,
         "command": " ".join(["python", "experiments/bench.py", *given]),
         "world": args.world, "train_preset": args.train_preset, "env": [], "train": [],
-        "mpe": [],
+        "mpe": [], "profile": [],
     }
     os.makedirs(args.out, exist_ok=True)
     stem = os.path.join(args.out, args.name or device_slug())
@@ -375,8 +505,26 @@ def main(argv: list[str] | None = None) -> dict:
                 print(f"mpe n={predators} batch {batch}: {shown}", file=sys.stderr, flush=True)
                 save()
 
+    def profile_section():
+        preset = pn.TRAIN_PRESETS[args.train_preset]
+        task = world(args.train_image)
+        for routine in args.routines:
+            for dtype in args.dtypes:
+                row = {"routine": routine, "compute_dtype": dtype,
+                       **guarded(bench_profile, task, routine, preset,
+                                 args.train_envs or preset.num_envs, args.updates, args.repeats,
+                                 dtype)}
+                report["profile"].append(row)
+                shown = row.get("error") or (
+                    f"{row['frames_per_s']:,.0f} frames/s, rollout {row['rollout_s']:.3f}s + "
+                    f"sgd {row['sgd_s']:.3f}s per update")
+                print(f"profile {routine} {dtype}: {shown}", file=sys.stderr, flush=True)
+                save()
+
+    sections = {"env": env_section, "train": train_section, "mpe": mpe_section,
+                "profile": profile_section}
     for section in args.sections:  # in the order given
-        {"env": env_section, "train": train_section, "mpe": mpe_section}[section]()
+        sections[section]()
     save()
     print(markdown(report))
     return report

@@ -42,6 +42,9 @@ ENCODERS: dict[str, tuple[tuple[tuple[int, int, int], ...], bool, str] | None] =
 }
 
 
+COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
+
+
 @dataclasses.dataclass(frozen=True)
 class NetConfig:
     """Static description of a policy network.
@@ -64,6 +67,8 @@ class NetConfig:
         conv_impl: "auto", "lax", "patches" or "hybrid" (see :class:`Conv2D`; same params).
         action_bias: initial bias of the actor's logits (one per action), i.e. the initial
             policy's log-prior over actions; ``None`` for zeros (a uniform initial policy).
+        compute_dtype: "float32" or "bfloat16": the dtype the encoder's convs and linear layers
+            compute in (params stay float32; the features, GRU and heads are float32).
     """
 
     encoder: str
@@ -78,6 +83,7 @@ class NetConfig:
     recurrent: bool = True
     conv_impl: str = "auto"
     action_bias: tuple[float, ...] | None = None
+    compute_dtype: str = "float32"
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -86,6 +92,9 @@ class NetConfig:
             raise ValueError(f"encoder {self.encoder!r} needs an image_key")
         if self.num_actions < 1:
             raise ValueError("num_actions must be positive")
+        if self.compute_dtype not in COMPUTE_DTYPES:
+            raise ValueError(f"compute_dtype {self.compute_dtype!r}: choose from "
+                             f"{sorted(COMPUTE_DTYPES)}")
         if self.action_bias is not None and len(self.action_bias) != self.num_actions:
             raise ValueError("action_bias needs one value per action")
         spec = ENCODERS[self.encoder]
@@ -192,6 +201,7 @@ class Conv2D(nn.Module):
     stride: int
     padding: str = "VALID"
     impl: str = "auto"
+    dtype: jnp.dtype = jnp.float32  # compute dtype; params are float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -205,39 +215,43 @@ class Conv2D(nn.Module):
             impl = "hybrid" if jax.default_backend() == "cpu" else "lax"
         if impl not in CONV_IMPLS:
             raise ValueError(f"unknown conv impl {impl!r}; choose from {sorted(CONV_IMPLS)}")
+        x, w, b = (a.astype(self.dtype) for a in (x, w, b))
         return CONV_IMPLS[impl](x, w, self.stride, self.padding) + b
 
 
 class ConvEncoder(nn.Module):
     """Conv stack + linear + ReLU. Input ``[N, H, W, C]`` (uint8 pixels are scaled to [0, 1]);
-    output f32[N, feature_size]."""
+    output f32[N, feature_size] (computed in ``dtype``, returned as float32)."""
 
     convs: ConvSpec
     feature_size: int
     relu_last: bool = True
     padding: str = "VALID"
     impl: str = "auto"
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         if x.dtype == jnp.uint8:
             x = x.astype(jnp.float32) / 255.0
         for i, (features, kernel, stride) in enumerate(self.convs):
-            x = Conv2D(features, kernel, stride, self.padding, self.impl)(x)
+            x = Conv2D(features, kernel, stride, self.padding, self.impl, self.dtype)(x)
             if i < len(self.convs) - 1 or self.relu_last:
                 x = nn.relu(x)
         x = x.reshape((x.shape[0], -1))
-        return nn.relu(nn.Dense(self.feature_size)(x))
+        x = nn.Dense(self.feature_size, dtype=self.dtype)(x)
+        return nn.relu(x).astype(jnp.float32)
 
 
 class MLPEncoder(nn.Module):
     layers: Sequence[int]
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for width in self.layers:
-            x = nn.relu(nn.Dense(width)(x))
-        return x
+            x = nn.relu(nn.Dense(width, dtype=self.dtype)(x))
+        return x.astype(jnp.float32)
 
 
 def polar_embedding(goal: jax.Array) -> jax.Array:
@@ -266,9 +280,10 @@ class ActorCritic(nn.Module):
         spec = ENCODERS[cfg.encoder]
         if spec is not None:
             _, relu_last, padding = spec
-            self.conv = ConvEncoder(cfg.convs, cfg.feature_size, relu_last, padding, cfg.conv_impl)
+            self.conv = ConvEncoder(cfg.convs, cfg.feature_size, relu_last, padding, cfg.conv_impl,
+                                    COMPUTE_DTYPES[cfg.compute_dtype])
         else:
-            self.mlp = MLPEncoder(cfg.mlp_layers)
+            self.mlp = MLPEncoder(cfg.mlp_layers, COMPUTE_DTYPES[cfg.compute_dtype])
         if cfg.recurrent:
             self.gru = nn.GRUCell(cfg.hidden_size)
         bias = cfg.action_bias or (0.0,) * cfg.num_actions

@@ -46,6 +46,24 @@ def test_mpe_section_times_ours_against_jaxmarl(tmp_path):
     assert not report["env"] and not report["train"]
 
 
+def test_profile_section_splits_an_update(tmp_path):
+    report = bench.main([
+        "--sections", "profile", "--world", "test", "--train-preset", "test",
+        "--train-envs", "4", "--repeats", "1", "--updates", "1", "--routines", "expert",
+        "--dtypes", "float32", "--out", str(tmp_path), "--name", "prof",
+    ])
+    (row,) = report["profile"]
+    assert "error" not in row, row
+    assert row["routine"] == "expert" and row["compute_dtype"] == "float32"
+    # The update's time is its rollout plus the rest, and frames/s follows from it.
+    assert row["rollout_s"] + row["sgd_s"] == pytest.approx(row["update_s"])
+    assert row["frames_per_s"] == pytest.approx(4 * row["rollout_len"] / row["update_s"])
+    assert row["grads_per_update"] == 4 * 2  # the test preset: 4 PPO epochs x 2 minibatches
+    if "flops_per_step" in row:  # XLA's CPU backend reports a cost analysis
+        assert row["flops_per_step"] > 0
+    assert "| expert | float32 | 4 x" in (tmp_path / "prof.md").read_text()
+
+
 def test_bench_refuses_bad_sizes():
     with pytest.raises(SystemExit):
         bench.main(["--batch-sizes", "0"])

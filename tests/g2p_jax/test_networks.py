@@ -73,3 +73,27 @@ def test_patch_convolution_equals_lax_convolution(padding, kernel, stride, size)
         return lambda x: (Conv2D(7, kernel, stride, padding, impl=impl).apply(params, x) ** 2).sum()
     chex.assert_trees_all_close(jax.grad(loss_x("hybrid"))(x), jax.grad(loss_x("lax"))(x),
                                 rtol=1e-3, atol=1e-3)
+
+
+def test_bfloat16_compute_shares_params_and_stays_close_to_float32():
+    """The same params run in bfloat16: the params tree is identical (float32), the features
+    and heads come out float32, and the outputs differ from float32 only by bf16 rounding."""
+    shape = (84, 84, 3)
+    base = NetConfig(encoder="nature_cnn_k4", num_actions=5, image_key="img", recurrent=False,
+                     feature_size=32, conv_impl="lax")
+    half = NetConfig(**{**base.to_dict(), "compute_dtype": "bfloat16"})
+    spec = {"img": jax.ShapeDtypeStruct((1,) + shape, jnp.uint8)}
+    params = init_params(ActorCritic(base), jax.random.PRNGKey(0), spec)
+    params_half = init_params(ActorCritic(half), jax.random.PRNGKey(0), spec)
+    chex.assert_trees_all_equal_shapes_and_dtypes(params, params_half)
+    assert all(x.dtype == jnp.float32 for x in jax.tree.leaves(params_half))
+    img = jax.random.randint(jax.random.PRNGKey(1), (6,) + shape, 0, 256).astype(jnp.uint8)
+    outs = [ActorCritic(c).apply(params, {"img": img}, jnp.zeros((6, 1)), jnp.zeros(6, bool))
+            for c in (base, half)]
+    (_, pi32, v32), (_, pi16, v16) = outs
+    assert pi16.logits.dtype == jnp.float32 and v16.dtype == jnp.float32
+    # bf16 keeps 8 significant bits: relative error a few 1e-3 per op; not bit-equal.
+    np.testing.assert_allclose(v16, v32, rtol=0.05, atol=0.02)
+    assert not np.array_equal(np.asarray(v16), np.asarray(v32))
+    with pytest.raises(ValueError, match="compute_dtype"):
+        NetConfig(encoder="mlp", num_actions=2, compute_dtype="float16")

@@ -61,6 +61,10 @@ def chunk_record(metrics: dict[str, Any]) -> dict[str, float]:
     return out
 
 
+def _normalized(config: TrainConfig) -> dict:
+    return json.loads(json.dumps(config.to_dict()))
+
+
 def run(
     config: TrainConfig,
     env: Env,
@@ -98,7 +102,9 @@ def run(
     step = checkpoint.latest_step(ckpt_dir) if resume else None
     if step is not None:
         state, stored, _ = checkpoint.restore(ckpt_dir, state, step)
-        if stored["train"] != json.loads(json.dumps(config.to_dict())):
+        # Through from_dict first, so a config saved before a field existed reads with that
+        # field's default (a run resumes across library versions that only add options).
+        if _normalized(TrainConfig.from_dict(stored["train"])) != _normalized(config):
             raise ValueError(
                 f"{out_dir} holds a run with another config; delete it (the experiment "
                 "scripts' --fresh) or write elsewhere"

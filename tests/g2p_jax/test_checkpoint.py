@@ -70,6 +70,21 @@ def test_resuming_with_another_config_is_refused(tmp_path):
         run(_config(seed=9), env, env.default_params, out, progress=False)
 
 
+def test_a_run_saved_before_a_config_field_existed_resumes(tmp_path):
+    """A checkpoint whose stored config lacks a later-added field (here NetConfig's
+    compute_dtype) reads that field's default, so the run resumes rather than refusing."""
+    env = wrap_for_training(Toy(), REWARD)
+    cfg = _config()
+    straight, split = str(tmp_path / "straight"), str(tmp_path / "split")
+    full = run(cfg, env, env.default_params, straight, progress=False)
+    run(cfg, env, env.default_params, split, progress=False, max_chunks=2)
+    meta = tmp_path / "split" / "checkpoints" / "2" / "config" / "metadata"
+    stored = json.loads(meta.read_text())
+    del stored["train"]["net"]["compute_dtype"]
+    meta.write_text(json.dumps(stored))
+    assert run(cfg, env, env.default_params, split, progress=False) == full
+
+
 def test_load_policy_without_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError):
         checkpoint.load_policy(str(tmp_path))

@@ -32,6 +32,7 @@ from g2p_jax.experiment import (
     mesh_for,
     prepare_run,
     run_and_record,
+    time_left,
 )
 from g2p_jax.networks import NetConfig
 from g2p_jax.ppo import PPOConfig
@@ -196,16 +197,25 @@ def main(argv: list[str] | None = None) -> dict:
                 "ours on our procedural val scenes, the paper's on Gibson val (x100).\n\n"
                 + summary_table(summary, args.reward))
 
+    deadline = None if args.time_limit is None else t0 + args.time_limit
     for routine in routines:
+        if deadline is not None and time_left(deadline) <= 0:
+            print(f"--time-limit reached before {routine}; run again to resume",
+                  file=sys.stderr)
+            break
         cfg = train_config(routine, preset, args.steps, args.seed)
         run_dir, teacher, teacher_path = prepare_run(routine, runs_dir, args, env)
         if routine == "shortest_path_il":
             teacher = oracle_teacher(env, task.num_actions)
-        run_and_record(cfg, env, env_params, summary, results_dir, run_dir, command,
-                       metrics=("spl", "success"), teacher=teacher, teacher_path=teacher_path,
-                       run_info={"preset": args.preset, "reward": args.reward},
-                       progress=not args.no_progress, mesh=mesh, table=table,
-                       title=f"PointNav {args.preset}, {args.reward} reward")
+        done = run_and_record(cfg, env, env_params, summary, results_dir, run_dir, command,
+                              metrics=("spl", "success"), teacher=teacher,
+                              teacher_path=teacher_path,
+                              run_info={"preset": args.preset, "reward": args.reward},
+                              progress=not args.no_progress, mesh=mesh, table=table,
+                              title=f"PointNav {args.preset}, {args.reward} reward",
+                              time_limit_s=time_left(deadline))
+        if done is None:  # out of time: the same command resumes here
+            break
     return summary
 
 

@@ -33,6 +33,7 @@ from g2p_jax.experiment import (
     mesh_for,
     prepare_run,
     run_and_record,
+    time_left,
 )
 from g2p_jax.networks import NetConfig
 from g2p_jax.ppo import PPOConfig
@@ -162,18 +163,30 @@ def main(argv: list[str] | None = None) -> dict:
           f"{device_name()}", file=sys.stderr)
     summary = load_summary(results_dir, command)
     mesh = mesh_for(args.devices)
+    deadline = None if args.time_limit is None else t0 + args.time_limit
     for routine in routines:
+        if deadline is not None and time_left(deadline) <= 0:
+            print(f"--time-limit reached before {routine}; run again to resume",
+                  file=sys.stderr)
+            break
         cfg = train_config(routine, preset, args.steps, args.seed)
         run_dir, teacher, teacher_path = prepare_run(routine, runs_dir, args, env)
         # The env reports both structures' sums; "reward" is the one trained on.
-        run_and_record(cfg, env, task.default_params, summary, results_dir, run_dir, command,
-                       metrics={"reward": f"reward_{args.reward}", "collisions": "collisions"},
-                       teacher=teacher, teacher_path=teacher_path,
-                       run_info={"preset": args.preset, "reward": args.reward, "n": args.n},
-                       progress=not args.no_progress, mesh=mesh,
-                       table=lambda s: summary_table(s, args.n, args.reward),
-                       title=f"Predator-prey n={args.n}, {args.preset}, {args.reward} reward",
-                       plot={"metrics": (f"reward_{args.reward}", "collisions"), "ylim": None})
+        done = run_and_record(cfg, env, task.default_params, summary, results_dir, run_dir,
+                              command,
+                              metrics={"reward": f"reward_{args.reward}",
+                                       "collisions": "collisions"},
+                              teacher=teacher, teacher_path=teacher_path,
+                              run_info={"preset": args.preset, "reward": args.reward, "n": args.n},
+                              progress=not args.no_progress, mesh=mesh,
+                              table=lambda s: summary_table(s, args.n, args.reward),
+                              title=f"Predator-prey n={args.n}, {args.preset}, {args.reward} "
+                              "reward",
+                              plot={"metrics": (f"reward_{args.reward}", "collisions"),
+                                    "ylim": None},
+                              time_limit_s=time_left(deadline))
+        if done is None:  # out of time: the same command resumes here
+            break
     return summary
 
 

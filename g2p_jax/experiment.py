@@ -18,7 +18,7 @@ import jax
 from jax.sharding import Mesh
 
 from g2p_envs.core import Env
-from g2p_jax.checkpoint import load_policy
+from g2p_jax.checkpoint import latest_step, load_policy
 from g2p_jax.parallel import make_mesh
 from g2p_jax.rollout import Teacher, policy_teacher
 from g2p_jax.routines import NEEDS_TEACHER, TrainConfig
@@ -27,7 +27,7 @@ from g2p_jax.runner import run
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The options every experiment script shares: --steps, --seed, --teacher, --results,
-    --runs, --fresh, --no-progress, --devices."""
+    --runs, --fresh, --no-progress, --devices, --time-limit."""
     p.add_argument("--steps", type=int, default=None,
                    help="environment-step budget of every routine run (default: the preset's)")
     p.add_argument("--seed", type=int, default=0, help="training seed")
@@ -39,6 +39,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     p.add_argument("--devices", type=int, default=1,
                    help="split the environment batch over this many local devices (0: all)")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="stop (checkpointed) before this many seconds have passed; the same "
+                   "command resumes")
 
 
 def check_run_arguments(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -47,6 +50,8 @@ def check_run_arguments(p: argparse.ArgumentParser, args: argparse.Namespace) ->
         p.error("--devices must be >= 0")
     if args.steps is not None and args.steps <= 0:
         p.error("--steps must be positive")
+    if args.time_limit is not None and args.time_limit <= 0:
+        p.error("--time-limit must be positive")
     if args.teacher is not None and not os.path.exists(args.teacher):
         p.error(f"--teacher {args.teacher} does not exist")
 
@@ -65,6 +70,12 @@ def load_teacher(env: Env, path: str) -> Teacher:
     policy = load_policy(path)
     return policy_teacher(env, policy.view, policy.network.apply, policy.params,
                           policy.initial_carry(1).shape[-1])
+
+
+def time_left(deadline: float | None) -> float | None:
+    """Seconds from now to a ``time.perf_counter()`` deadline (negative once past it); None
+    for no deadline."""
+    return None if deadline is None else deadline - time.perf_counter()
 
 
 def mesh_for(devices: int) -> Mesh | None:
@@ -118,29 +129,41 @@ def run_and_record(
     table: Callable[[dict], str] | None = None,
     title: str = "",
     plot: dict | None = None,
-) -> dict:
+    time_limit_s: float | None = None,
+) -> dict | None:
     """Train ``cfg`` (resuming from ``run_dir``), then write into ``results_dir``:
     ``<routine>.metrics.jsonl`` and ``.config.json``, the routine's entry of ``summary.json``
     (``{"@10%": {metric: value}, "@100%": ..., "evals", "env_steps", "wall_seconds", "device",
     "devices", "command", "teacher"}``; ``metrics`` names the evaluation metrics to report, or
     maps report names to them), ``table.md`` (from ``table(summary)``) and
     ``learning_curves.png`` (``plot``: keyword arguments of
-    :func:`g2p_jax.plots.plot_learning_curves`). Returns the evaluations."""
+    :func:`g2p_jax.plots.plot_learning_curves`). ``wall_seconds`` is the time of every chunk
+    and evaluation, summed over all the calls that trained the run (compiles included).
+
+    Returns the evaluations, or ``None`` when ``time_limit_s`` stopped the run before its end
+    (then nothing is written but the metrics; the same call later resumes it)."""
     routine = cfg.routine
     names = dict(metrics) if isinstance(metrics, Mapping) else {m: m for m in metrics}
     t_run = time.perf_counter()
     evals = run(cfg, env, env_params, run_dir, teacher=teacher,
                 run_info={"teacher": teacher_path, **(run_info or {})}, progress=progress,
-                mesh=mesh)
-    seconds = time.perf_counter() - t_run
+                mesh=mesh, time_limit_s=time_limit_s)
+    call_seconds = time.perf_counter() - t_run
     for name in ("metrics.jsonl", "config.json"):
         shutil.copy(os.path.join(run_dir, name), os.path.join(results_dir, f"{routine}.{name}"))
+    with open(os.path.join(run_dir, "metrics.jsonl")) as f:
+        records = [json.loads(line) for line in f if line.strip()]
+    if latest_step(os.path.join(run_dir, "checkpoints")) != cfg.num_chunks:
+        print(f"{routine}: stopped early; not recorded in summary.json", file=sys.stderr)
+        return None
+    seconds = sum(r["seconds"] for r in records)
     summary["routines"][routine] = {
         **{label: {name: ev[key] for name, key in names.items()}
            for label, ev in evals.items() if label in ("@10%", "@100%")},
         "evals": evals,
         "env_steps": cfg.num_updates * cfg.steps_per_update,
         "wall_seconds": seconds,
+        "last_call_seconds": call_seconds,
         "device": device_name(),
         "devices": 1 if mesh is None else mesh.size,
         "command": command,

@@ -76,6 +76,7 @@ def run(
     progress: bool = True,
     max_chunks: int | None = None,
     mesh: Mesh | None = None,
+    time_limit_s: float | None = None,
 ) -> dict[str, dict[str, float]]:
     """Train ``config`` on ``env`` (wrapped for training), writing under ``out_dir``:
     ``metrics.jsonl`` (one ``"kind": "train"`` record per chunk, one ``"kind": "eval"`` record
@@ -83,11 +84,13 @@ def run(
 
     Resumes from the latest checkpoint when ``resume`` and one exists with the same config.
     ``max_chunks`` stops after that many chunks in this call (for time-limited jobs; the next
-    call resumes). ``mesh`` splits the environment batch over its devices
-    (:mod:`g2p_jax.parallel`); checkpoints are device-count independent, so a run resumes on
-    another number of devices. Returns ``{"@10%": {metric: mean}, ...}`` for every evaluation
-    fraction.
+    call resumes). ``time_limit_s`` likewise stops, after a chunk, when another chunk as long as
+    the last would end past that many seconds from this call's start. ``mesh`` splits the
+    environment batch over its devices (:mod:`g2p_jax.parallel`); checkpoints are device-count
+    independent, so a run resumes on another number of devices. Returns
+    ``{"@10%": {metric: mean}, ...}`` for every evaluation fraction reached.
     """
+    t_call = time.perf_counter()
     os.makedirs(out_dir, exist_ok=True)
     ckpt_dir = os.path.join(out_dir, "checkpoints")
     log_path = os.path.join(out_dir, "metrics.jsonl")
@@ -169,5 +172,10 @@ def run(
         if chunk in eval_chunks:
             shown["val_spl"] = results[frac_label(eval_chunks[chunk])].get("spl", float("nan"))
         bar.set_postfix({k: f"{v:.3f}" for k, v in shown.items()}, refresh=False)
+        if (time_limit_s is not None and chunk + 1 < last_chunk
+                and time.perf_counter() - t_call + seconds > time_limit_s):
+            print(f"\n{config.routine}: time limit {time_limit_s:.0f}s reached after chunk "
+                  f"{chunk + 1} of {config.num_chunks}; run again to resume", file=sys.stderr)
+            break
     bar.close()
     return results

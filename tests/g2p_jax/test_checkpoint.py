@@ -62,6 +62,17 @@ def test_interrupted_run_resumes_exactly(tmp_path):
     assert set(full) == {"@50%", "@100%"}
 
 
+def test_time_limit_stops_after_a_chunk_and_the_run_resumes(tmp_path):
+    env = wrap_for_training(Toy(), REWARD)
+    cfg = _config()
+    full = run(cfg, env, env.default_params, str(tmp_path / "straight"), progress=False)
+    split = str(tmp_path / "split")
+    # Any chunk outlasts a microsecond: the first call stops after its first chunk.
+    partial = run(cfg, env, env.default_params, split, progress=False, time_limit_s=1e-6)
+    assert checkpoint.latest_step(f"{split}/checkpoints") == 1 and partial == {}
+    assert run(cfg, env, env.default_params, split, progress=False) == full
+
+
 def test_resuming_with_another_config_is_refused(tmp_path):
     env = wrap_for_training(Toy(), REWARD)
     out = str(tmp_path / "run")

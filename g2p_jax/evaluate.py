@@ -14,7 +14,7 @@ from g2p_jax.rollout import ApplyFn, agent_start, batched_view, unfold_agents
 
 def make_evaluate(
     env: Env, view: str, apply_fn: ApplyFn, carry_size: int, split: str = "val",
-    deterministic: bool = False,
+    deterministic: bool = False, block_size: int | None = None,
 ):
     """Builds ``evaluate(params, env_params, key) -> dict of f32[num_episodes] metrics``.
 
@@ -23,17 +23,27 @@ def make_evaluate(
     parallel until each has ended (a ``while_loop``, so a policy that stops early costs little);
     each episode's metrics are those of the step that ended it. Actions are sampled (habitat's
     default) unless ``deterministic``.
+
+    ``block_size`` (default: the task's ``eval_block_size``, else all at once) runs the episodes
+    in consecutive blocks of that many, one after another (``lax.map``), block ``b`` with key
+    ``fold_in(key, b)``. Why: on XLA's CPU backend, batches of a few hundred MJX predator-prey
+    episodes inside the episode loop deadlocked in most runs (every thread idle), blocks of 64
+    in none.
     """
     env = env.unwrapped
     num = env.num_eval_episodes(split)
     num_agents = env.num_agents
     step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    block_size = block_size or getattr(env, "eval_block_size", None) or num
+    if block_size < 1:
+        raise ValueError(f"block_size must be positive, not {block_size}")
+    num_blocks = -(-num // block_size)
 
-    def evaluate(params: Any, env_params: Any, key: jax.Array) -> dict[str, jax.Array]:
-        index = jnp.arange(num, dtype=jnp.int32)
+    def episodes(params: Any, env_params: Any, index: jax.Array, key: jax.Array):
+        n = index.shape[0]
         state, ts = jax.vmap(env.reset_eval, in_axes=(0, None, None))(index, env_params, split)
-        carry = jnp.zeros((num * num_agents, carry_size), jnp.float32)
-        finished = jnp.zeros((num,), bool)
+        carry = jnp.zeros((n * num_agents, carry_size), jnp.float32)
+        finished = jnp.zeros((n,), bool)
         metrics = jax.tree.map(jnp.zeros_like, ts.metrics)
 
         def cond(loop):
@@ -44,11 +54,11 @@ def make_evaluate(
             t, state, carry, finished, metrics, key = loop
             key, key_act, key_step = jax.random.split(key, 3)
             obs = batched_view(env, view, state, env_params)
-            start = agent_start(jnp.full((num,), t == 0), num_agents)
+            start = agent_start(jnp.full((n,), t == 0), num_agents)
             carry, pi, _ = apply_fn(params, obs, carry, start)
             action = pi.mode() if deterministic else pi.sample(seed=key_act)
             state, ts = step(
-                jax.random.split(key_step, num), state, unfold_agents(action, num_agents),
+                jax.random.split(key_step, n), state, unfold_agents(action, num_agents),
                 env_params,
             )
             new = jnp.logical_and(ts.done, ~finished)
@@ -58,6 +68,16 @@ def make_evaluate(
         loop = (jnp.asarray(0), state, carry, finished, metrics, key)
         _, _, _, finished, metrics, _ = jax.lax.while_loop(cond, body, loop)
         return {**metrics, "finished": finished.astype(jnp.float32)}
+
+    def evaluate(params: Any, env_params: Any, key: jax.Array) -> dict[str, jax.Array]:
+        if num_blocks == 1:
+            return episodes(params, env_params, jnp.arange(num, dtype=jnp.int32), key)
+        # The last block is padded with repeats of the last episode, dropped afterwards.
+        index = jnp.minimum(jnp.arange(num_blocks * block_size, dtype=jnp.int32), num - 1)
+        keys = jax.vmap(lambda b: jax.random.fold_in(key, b))(jnp.arange(num_blocks))
+        out = jax.lax.map(lambda a: episodes(params, env_params, *a),
+                          (index.reshape(num_blocks, block_size), keys))
+        return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:])[:num], out)
 
     return evaluate
 

@@ -69,6 +69,9 @@ class PredatorPrey(Env):
 
     view_names = ("grid", "pixels")
     num_actions = 5
+    # Evaluation runs the fixed episodes 64 at a time: a few hundred MJX episodes at once inside
+    # the episode loop deadlocked XLA's CPU runtime (see g2p_jax.evaluate.make_evaluate).
+    eval_block_size = 64
 
     def __init__(self, cfg: PredatorPreyConfig):
         self.cfg = cfg

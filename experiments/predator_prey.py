@@ -31,6 +31,7 @@ from g2p_jax.experiment import (
     device_name,
     load_summary,
     mesh_for,
+    out_of_time,
     prepare_run,
     run_and_record,
     time_left,
@@ -165,9 +166,7 @@ def main(argv: list[str] | None = None) -> dict:
     mesh = mesh_for(args.devices)
     deadline = None if args.time_limit is None else t0 + args.time_limit
     for routine in routines:
-        if deadline is not None and time_left(deadline) <= 0:
-            print(f"--time-limit reached before {routine}; run again to resume",
-                  file=sys.stderr)
+        if out_of_time(deadline, routine):
             break
         cfg = train_config(routine, preset, args.steps, args.seed)
         run_dir, teacher, teacher_path = prepare_run(routine, runs_dir, args, env)

@@ -78,6 +78,15 @@ def time_left(deadline: float | None) -> float | None:
     return None if deadline is None else deadline - time.perf_counter()
 
 
+def out_of_time(deadline: float | None, routine: str) -> bool:
+    """Whether a ``--time-limit`` deadline has passed before ``routine`` starts (then says so:
+    the same command resumes there)."""
+    if deadline is None or time_left(deadline) > 0:
+        return False
+    print(f"--time-limit reached before {routine}; run again to resume", file=sys.stderr)
+    return True
+
+
 def mesh_for(devices: int) -> Mesh | None:
     """The ``--devices`` option as a mesh: None for 1 (the plain one-device path), all local
     devices for 0."""
@@ -151,12 +160,11 @@ def run_and_record(
     call_seconds = time.perf_counter() - t_run
     for name in ("metrics.jsonl", "config.json"):
         shutil.copy(os.path.join(run_dir, name), os.path.join(results_dir, f"{routine}.{name}"))
-    with open(os.path.join(run_dir, "metrics.jsonl")) as f:
-        records = [json.loads(line) for line in f if line.strip()]
     if latest_step(os.path.join(run_dir, "checkpoints")) != cfg.num_chunks:
         print(f"{routine}: stopped early; not recorded in summary.json", file=sys.stderr)
         return None
-    seconds = sum(r["seconds"] for r in records)
+    with open(os.path.join(run_dir, "metrics.jsonl")) as f:
+        seconds = sum(json.loads(line)["seconds"] for line in f if line.strip())
     summary["routines"][routine] = {
         **{label: {name: ev[key] for name, key in names.items()}
            for label, ev in evals.items() if label in ("@10%", "@100%")},

@@ -23,7 +23,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -39,7 +39,7 @@ from g2p_jax.experiment import device_name  # noqa: E402
 from g2p_jax.networks import ActorCritic, init_params  # noqa: E402
 from g2p_jax.parallel import make_mesh  # noqa: E402
 from g2p_jax.ppo import ppo_batch, ppo_loss_fn  # noqa: E402
-from g2p_jax.rollout import policy_teacher, rollout  # noqa: E402
+from g2p_jax.rollout import agent_start, policy_teacher, rollout  # noqa: E402
 from g2p_jax.routines import Trainer  # noqa: E402
 
 
@@ -181,7 +181,8 @@ def bench_mpe(batch: int, steps: int, repeats: int, num_predators: int = 3) -> d
 
 
 def train_setup(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
-                updates: int, devices: int = 1, compute_dtype: str = "float32"):
+                updates: int, devices: int = 1, compute_dtype: str = "float32",
+                conv_impl: str = "auto"):
     """``(config, trainer, state, env_params, teacher_params)`` for timing ``updates`` updates
     of ``routine`` with ``num_envs`` environments split over ``devices`` local devices.
     GridToPix's teacher is a randomly initialised grid network of the preset's sizes: its cost,
@@ -190,13 +191,14 @@ def train_setup(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: 
     params = task.default_params
     preset = dataclasses.replace(preset, num_envs=num_envs)
     cfg = pn.train_config(routine, preset, None, 0)
-    cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, compute_dtype=compute_dtype))
+    cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, compute_dtype=compute_dtype,
+                                                           conv_impl=conv_impl))
     steps_per_update = cfg.num_envs * cfg.rollout_len
     cfg = dataclasses.replace(cfg, total_steps=steps_per_update * updates * cfg.num_chunks,
                               shuffle_groups=devices)
     teacher, teacher_params = None, None
     if routine in ("gridtopix", "gridtopix_then_directpix"):
-        net = ActorCritic(pn.net_config("grid", preset))
+        net = ActorCritic(dataclasses.replace(pn.net_config("grid", preset), conv_impl=conv_impl))
         teacher_params = init_params(net, jax.random.key(1), env.observation_spec("grid", params))
         teacher = policy_teacher(env, "grid", net.apply, teacher_params,
                                  net.initial_carry(1).shape[-1])
@@ -221,22 +223,28 @@ def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: 
     return res
 
 
-def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
-                  updates: int, repeats: int, compute_dtype: str = "float32") -> dict:
-    """Where one training update's time goes, and at what rate it computes.
+class UpdateParts(NamedTuple):
+    """The pieces of one training update, each a jitted function with its arguments, so that
+    they can be timed or costed one by one.
 
-    Times, each a median of ``repeats`` jitted calls: a whole update (from a chunk of
-    ``updates``), its rollout alone (``rollout_len`` steps of env step + view + policy forward),
-    and one minibatch's loss gradient. The rest of the update (``sgd_s - sgd_grad_s``) is the
-    optimiser, the minibatch gathers and GAE. FLOPs and bytes come from XLA's cost analysis of
-    loop-free functions (one policy forward over the batch, one minibatch gradient), scaled by
-    how often an update runs them, so rates are achieved FLOP/s and bytes/s of each phase.
+    ``collect``: the rollout (``rollout_len`` steps of env step + view + policy forward, and the
+    teacher for imitation); ``forward``: one policy forward over the ``[N]`` batch; ``teacher``:
+    one teacher action over the batch (its view + forward; ``None`` for RL); ``grad``: one
+    minibatch's loss gradient, run ``grads_per_update`` times an update.
     """
-    cfg, trainer, state, env_params, teacher_params = train_setup(
-        task, routine, preset, num_envs, updates, 1, compute_dtype)
+
+    collect: tuple[Callable, tuple]
+    forward: tuple[Callable, tuple]
+    teacher: tuple[Callable, tuple] | None
+    grad: tuple[Callable, tuple]
+    grads_per_update: int
+
+
+def update_parts(cfg: Any, trainer: Trainer, state: Any, env_params: Any, teacher_params: Any,
+                 abstract: bool = False) -> UpdateParts:
+    """:class:`UpdateParts` of ``trainer``'s first phase. With ``abstract`` the rollout is not
+    run: the later pieces get ``jax.ShapeDtypeStruct`` arguments (enough to compile them)."""
     kind, _, _ = cfg.phase_of_chunk(0)
-    full = time_call(trainer.chunk(0), (state, env_params, teacher_params), repeats)
-    update_s = full["median_s"] / cfg.updates_per_chunk
 
     def collect(state, env_params, teacher_params):
         extra = {}
@@ -247,29 +255,57 @@ def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs
                        state.runner, state.key, cfg.rollout_len, **extra)
 
     collect = jax.jit(collect)
-    roll = time_call(collect, (state, env_params, teacher_params), repeats)
-    _, tr = collect(state, env_params, teacher_params)
+    collect_args = (state, env_params, teacher_params)
+    derive = jax.eval_shape if abstract else (lambda fn, *a: fn(*a))
+    tr = derive(collect, *collect_args)[1]
 
-    # One policy forward over the batch (the rollout runs it rollout_len times).
-    step_obs = jax.tree.map(lambda x: x[0], tr.obs)
-    fwd = time_call(jax.jit(trainer.apply), (state.params, step_obs, state.runner.carry,
-                                             tr.start[0]), repeats)
-    # One minibatch's gradient (the update runs epochs x minibatches of them).
+    step_obs = derive(lambda t: jax.tree.map(lambda x: x[0], t.obs), tr)
+    first_start = derive(lambda t: t.start[0], tr)
+    forward = (jax.jit(trainer.apply), (state.params, step_obs, state.runner.carry, first_start))
+    teacher = None
     if kind == "rl":
         ppo = cfg.ppo
         loss_fn = ppo_loss_fn(trainer.network, ppo, jnp.asarray(ppo.clip))
-        data = ppo_batch(tr, jnp.zeros(tr.value.shape[1:]), ppo)
+        data = derive(lambda t: ppo_batch(t, jnp.zeros(t.value.shape[1:]), ppo), tr)
         epochs, minibatches = ppo.num_epochs, ppo.num_minibatches
     else:
         loss_fn = distill_loss_fn(trainer.network)
-        data = tr._replace(ep_done=None, ep_metrics=None)
+        data = derive(lambda t: t._replace(ep_done=None, ep_metrics=None), tr)
         epochs, minibatches = cfg.il.num_epochs, cfg.il.num_minibatches
+        runner = state.runner
+        start = agent_start(runner.start, trainer.env.num_agents)
+        teacher = (jax.jit(trainer.teacher.act),
+                   ((teacher_params, env_params), runner.env_state, runner.teacher_carry, start))
     size = state.runner.carry.shape[0] // minibatches
-    minibatch = (state.runner.carry[:size], jax.tree.map(lambda x: x[:, :size], data))
-    grad = time_call(jax.jit(jax.value_and_grad(loss_fn, has_aux=True)),
-                     (state.params, minibatch), repeats)
+    minibatch = derive(lambda c, d: (c[:size], jax.tree.map(lambda x: x[:, :size], d)),
+                       state.runner.carry, data)
+    grad = (jax.jit(jax.value_and_grad(loss_fn, has_aux=True)), (state.params, minibatch))
+    return UpdateParts((collect, collect_args), forward, teacher, grad, epochs * minibatches)
 
-    grads_per_update = epochs * minibatches
+
+def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
+                  updates: int, repeats: int, compute_dtype: str = "float32") -> dict:
+    """Where one training update's time goes, and at what rate it computes.
+
+    Times, each a median of ``repeats`` jitted calls: a whole update (from a chunk of
+    ``updates``), its rollout alone (``rollout_len`` steps of env step + view + policy forward),
+    and one minibatch's loss gradient. The rest of the update (``sgd_s - sgd_grad_s``) is the
+    optimiser, the minibatch gathers and GAE. FLOPs and bytes come from XLA's cost analysis of
+    loop-free functions (one policy forward over the batch, one teacher action for imitation,
+    one minibatch gradient), scaled by how often an update runs them, so rates are achieved
+    FLOP/s and bytes/s of each phase.
+    """
+    cfg, trainer, state, env_params, teacher_params = train_setup(
+        task, routine, preset, num_envs, updates, 1, compute_dtype)
+    full = time_call(trainer.chunk(0), (state, env_params, teacher_params), repeats)
+    update_s = full["median_s"] / cfg.updates_per_chunk
+    parts = update_parts(cfg, trainer, state, env_params, teacher_params)
+    roll = time_call(*parts.collect, repeats)
+    fwd = time_call(*parts.forward, repeats)
+    teach = {} if parts.teacher is None else time_call(*parts.teacher, repeats)
+    grad = time_call(*parts.grad, repeats)
+
+    grads_per_update = parts.grads_per_update
     sgd_s = update_s - roll["median_s"]
     out = {
         "routine": routine, "compute_dtype": compute_dtype, "num_envs": cfg.num_envs,
@@ -280,7 +316,7 @@ def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs
         "sgd_grad_s": grad["median_s"] * grads_per_update, "grads_per_update": grads_per_update,
     }
     if "flops" in fwd and "flops" in grad:
-        rollout_flops = fwd["flops"] * cfg.rollout_len
+        rollout_flops = (fwd["flops"] + teach.get("flops", 0.0)) * cfg.rollout_len
         sgd_flops = grad["flops"] * grads_per_update
         out.update(
             flops_per_step=(rollout_flops + sgd_flops) / cfg.steps_per_update,
@@ -291,6 +327,52 @@ def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs
             update_tflops=(rollout_flops + sgd_flops) / update_s / 1e12,
         )
     return out
+
+
+# Rates the cost section turns into the FLOP/s they would need: issue 3's targets.
+TARGET_RATES = {"1M": 1_000_000, "200k": 200_000, "50M in 10 min": 50_000_000 / 600}
+
+
+def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
+               compute_dtype: str = "float32") -> dict:
+    """FLOPs and bytes per env step of ``routine``'s training, from XLA's cost analysis,
+    without running anything: the pieces of one update are compiled (convs as
+    ``lax.conv_general_dilated``, the form a GPU runs) on abstract arguments and their counts
+    scaled by how often an update runs them (the policy forward and the teacher action
+    ``rollout_len`` times, the minibatch gradient ``epochs x minibatches`` times).
+
+    The counts cover the networks, the teacher's view and the losses, not the env step and the
+    learner's own view, nor the optimiser; inside the gradient the GRU's ``lax.scan`` over time
+    is counted for one step (XLA counts a loop body once), so the totals are lower bounds.
+    ``tflops_at`` gives the FLOP/s each of :data:`TARGET_RATES` would take.
+    """
+    cfg, trainer, state, env_params, teacher_params = train_setup(
+        task, routine, preset, num_envs, 1, 1, compute_dtype, conv_impl="lax")
+    parts = update_parts(cfg, trainer, state, env_params, teacher_params, abstract=True)
+
+    def cost(piece):
+        if piece is None:
+            return {"flops": 0.0, "bytes_accessed": 0.0}
+        fn, args = piece
+        return compiled_cost(fn.lower(*args).compile())
+
+    fwd, teach, grad = cost(parts.forward), cost(parts.teacher), cost(parts.grad)
+    if "flops" not in fwd or "flops" not in grad:
+        raise RuntimeError(f"{jax.default_backend()} gives no XLA cost analysis")
+    per_step = 1.0 / cfg.steps_per_update
+    rollout_flops = (fwd["flops"] + teach["flops"]) * cfg.rollout_len * per_step
+    sgd_flops = grad["flops"] * parts.grads_per_update * per_step
+    flops = rollout_flops + sgd_flops
+    return {
+        "routine": routine, "view": cfg.view, "compute_dtype": compute_dtype,
+        "image_size": task.cfg.image_size, "num_envs": cfg.num_envs,
+        "rollout_len": cfg.rollout_len, "grads_per_update": parts.grads_per_update,
+        "rollout_flops_per_step": rollout_flops, "sgd_flops_per_step": sgd_flops,
+        "flops_per_step": flops,
+        "bytes_per_step": (fwd["bytes_accessed"] + teach["bytes_accessed"]) * cfg.rollout_len
+        * per_step + grad["bytes_accessed"] * parts.grads_per_update * per_step,
+        "tflops_at": {name: flops * rate / 1e12 for name, rate in TARGET_RATES.items()},
+    }
 
 
 def guarded(fn: Callable, *args) -> dict:
@@ -386,13 +468,37 @@ def markdown(report: dict) -> str:
                 f"{f(r, 'grad_tflops', '.1f')} | {f(r, 'grad_tb_per_s', '.2f')} | "
                 f"{f(r, 'grad_flops_per_byte', '.0f')} |")
         lines.append("")
+    if report.get("cost"):
+        names = list(TARGET_RATES)
+        lines += ["## FLOPs per env step of training (XLA cost analysis, nothing run)", "",
+                  "Networks, teacher view and losses of one update over its env steps; the "
+                  "env step, the learner's view and the optimiser are not counted, and the "
+                  "GRU's scan inside the gradient counts one step, so these are lower bounds. "
+                  "The last columns are the FLOP/s a training rate would take.", "",
+                  "| routine | view | image | compute | envs x steps | rollout GFLOP/step | "
+                  "SGD GFLOP/step | GFLOP/step | "
+                  + " | ".join(f"TFLOP/s at {n}" for n in names) + " |",
+                  "|" + "---|" * (8 + len(names))]
+        for r in report["cost"]:
+            if "error" in r:
+                lines.append(f"| {r['routine']} | | | {r['compute_dtype']} | failed: "
+                             f"{r['error'][:80]} |" + " |" * (3 + len(names)))
+                continue
+            image = "-" if r["view"] == "grid" else r["image_size"]
+            lines.append(
+                f"| {r['routine']} | {r['view']} | {image} | {r['compute_dtype']} | "
+                f"{r['num_envs']:,} x {r['rollout_len']} | "
+                f"{r['rollout_flops_per_step'] / 1e9:.3f} | {r['sgd_flops_per_step'] / 1e9:.3f} | "
+                f"{r['flops_per_step'] / 1e9:.3f} | "
+                + " | ".join(f"{r['tflops_at'][n]:,.1f}" for n in names) + " |")
+        lines.append("")
     return "\n".join(lines)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sections", nargs="+", default=["env", "train", "mpe"],
-                   choices=["env", "train", "mpe", "profile"])
+                   choices=["env", "train", "mpe", "profile", "cost"])
     p.add_argument("--world", default=None, choices=sorted(PRESETS),
                    help="PointNav world preset (default: paper, or test with --quick)")
     p.add_argument("--train-preset", default=None, choices=sorted(pn.TRAIN_PRESETS),
@@ -438,7 +544,7 @@ def main(argv: list[str] | None = None) -> dict:
         "python": platform.python_version(), "repeats": args.repeats,
         "command": " ".join(["python", "experiments/bench.py", *given]),
         "world": args.world, "train_preset": args.train_preset, "env": [], "train": [],
-        "mpe": [], "profile": [],
+        "mpe": [], "profile": [], "cost": [],
     }
     os.makedirs(args.out, exist_ok=True)
     stem = os.path.join(args.out, args.name or device_slug())
@@ -521,8 +627,25 @@ def main(argv: list[str] | None = None) -> dict:
                 print(f"profile {routine} {dtype}: {shown}", file=sys.stderr, flush=True)
                 save()
 
+    def cost_section():
+        preset = pn.TRAIN_PRESETS[args.train_preset]
+        for routine in args.routines:
+            # The expert's grid view has no camera: one image size is enough.
+            sizes = args.image_sizes[:1] if routine == "expert" else args.image_sizes
+            for size in sizes:
+                for dtype in args.dtypes:
+                    row = {"routine": routine, "compute_dtype": dtype,
+                           **guarded(bench_cost, world(size), routine, preset,
+                                     args.train_envs or preset.num_envs, dtype)}
+                    report["cost"].append(row)
+                    shown = row.get("error") or (
+                        f"{row['flops_per_step'] / 1e9:.3f} GFLOP per env step")
+                    print(f"cost {routine} {size}px {dtype}: {shown}", file=sys.stderr,
+                          flush=True)
+                    save()
+
     sections = {"env": env_section, "train": train_section, "mpe": mpe_section,
-                "profile": profile_section}
+                "profile": profile_section, "cost": cost_section}
     for section in args.sections:  # in the order given
         sections[section]()
     save()

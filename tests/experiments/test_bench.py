@@ -67,3 +67,29 @@ def test_profile_section_splits_an_update(tmp_path):
 def test_bench_refuses_bad_sizes():
     with pytest.raises(SystemExit):
         bench.main(["--batch-sizes", "0"])
+
+
+def test_cost_section_counts_per_env_step(tmp_path):
+    rows = {}
+    for envs in (4, 8):
+        report = bench.main([
+            "--sections", "cost", "--world", "test", "--train-preset", "test",
+            "--train-envs", str(envs), "--routines", "gridtopix", "directpix",
+            "--image-sizes", "64", "--dtypes", "float32", "--out", str(tmp_path),
+            "--name", f"cost{envs}",
+        ])
+        for r in report["cost"]:
+            assert "error" not in r, r
+            rows[r["routine"], envs] = r
+    for r in rows.values():
+        assert r["flops_per_step"] == pytest.approx(
+            r["rollout_flops_per_step"] + r["sgd_flops_per_step"])
+        assert r["tflops_at"]["1M"] == pytest.approx(r["flops_per_step"] * 1e6 / 1e12)
+    for routine in ("gridtopix", "directpix"):
+        # Per env step, the count does not depend on how many envs share an update.
+        assert rows[routine, 8]["flops_per_step"] == pytest.approx(
+            rows[routine, 4]["flops_per_step"], rel=0.05)
+    # GridToPix's rollout also runs the grid teacher (its view and forward) every step.
+    assert rows["gridtopix", 4]["rollout_flops_per_step"] > rows["directpix", 4][
+        "rollout_flops_per_step"]
+    assert "TFLOP/s at 50M in 10 min" in (tmp_path / "cost4.md").read_text()

@@ -69,6 +69,11 @@ TRAIN_PRESETS = {
     "cpu": TrainPreset(steps=300_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
                        image_size=32, conv_widths=(8, 16, 16), num_minibatches=2,
                        il_epochs=2, eval_fracs=(0.1, 0.5, 1.0)),
+    # The cpu preset with the pixel routines at 1M steps (about 3.3x): the largest runs a
+    # 3-hour session's 2 cores finish for n = 3 and n = 6 together.
+    "cpu-1m": TrainPreset(steps=1_000_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
+                          image_size=32, conv_widths=(8, 16, 16), num_minibatches=2,
+                          il_epochs=2, eval_fracs=(0.1, 0.5, 1.0)),
     # The paper's: 84x84, Nature-style CNN 32-64-64 (k4 s2), 3M steps.
     "paper": TrainPreset(steps=3_000_000, expert_steps=3_000_000, num_envs=512, rollout_len=50,
                          image_size=84, conv_widths=None),

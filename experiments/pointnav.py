@@ -26,6 +26,7 @@ from g2p_envs.pointnav import PRESETS, REWARD_STRUCTURES, PointNav
 from g2p_jax.distill import ILConfig
 from g2p_jax.experiment import (
     add_run_arguments,
+    apply_run_arguments,
     check_run_arguments,
     device_name,
     load_summary,
@@ -202,7 +203,7 @@ def main(argv: list[str] | None = None) -> dict:
     for routine in routines:
         if out_of_time(deadline, routine):
             break
-        cfg = train_config(routine, preset, args.steps, args.seed)
+        cfg = apply_run_arguments(train_config(routine, preset, args.steps, args.seed), args)
         run_dir, teacher, teacher_path = prepare_run(routine, runs_dir, args, env)
         if routine == "shortest_path_il":
             teacher = oracle_teacher(env, task.num_actions)

@@ -27,6 +27,7 @@ from g2p_envs.predator_prey import PRESETS, REWARD_STRUCTURES, PredatorPrey
 from g2p_jax.distill import ILConfig
 from g2p_jax.experiment import (
     add_run_arguments,
+    apply_run_arguments,
     check_run_arguments,
     device_name,
     load_summary,
@@ -173,7 +174,7 @@ def main(argv: list[str] | None = None) -> dict:
     for routine in routines:
         if out_of_time(deadline, routine):
             break
-        cfg = train_config(routine, preset, args.steps, args.seed)
+        cfg = apply_run_arguments(train_config(routine, preset, args.steps, args.seed), args)
         run_dir, teacher, teacher_path = prepare_run(routine, runs_dir, args, env)
         # The env reports both structures' sums; "reward" is the one trained on.
         done = run_and_record(cfg, env, task.default_params, summary, results_dir, run_dir,

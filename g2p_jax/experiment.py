@@ -5,6 +5,7 @@ config files, a table and the learning-curve plot."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -19,6 +20,7 @@ from jax.sharding import Mesh
 
 from g2p_envs.core import Env
 from g2p_jax.checkpoint import latest_step, load_policy
+from g2p_jax.networks import COMPUTE_DTYPES
 from g2p_jax.parallel import make_mesh
 from g2p_jax.rollout import Teacher, policy_teacher
 from g2p_jax.routines import NEEDS_TEACHER, TrainConfig
@@ -27,7 +29,7 @@ from g2p_jax.runner import run
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The options every experiment script shares: --steps, --seed, --teacher, --results,
-    --runs, --fresh, --no-progress, --devices, --time-limit."""
+    --runs, --fresh, --no-progress, --devices, --time-limit, --compute-dtype."""
     p.add_argument("--steps", type=int, default=None,
                    help="environment-step budget of every routine run (default: the preset's)")
     p.add_argument("--seed", type=int, default=0, help="training seed")
@@ -42,6 +44,16 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                    help="stop (checkpointed) before this many seconds have passed; the same "
                    "command resumes")
+    p.add_argument("--compute-dtype", default="float32", choices=sorted(COMPUTE_DTYPES),
+                   help="dtype of the learners' convs and linear layers (params stay float32)")
+
+
+def apply_run_arguments(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
+    """``cfg`` with the options of :func:`add_run_arguments` that shape a run (the compute
+    dtype) applied. A checkpoint made with another dtype is then refused on resume, since the
+    configs differ."""
+    return dataclasses.replace(
+        cfg, net=dataclasses.replace(cfg.net, compute_dtype=args.compute_dtype))
 
 
 def check_run_arguments(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:

@@ -35,3 +35,17 @@ def test_bad_arguments_are_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         pointnav.main(["--routine", "gridtopix", "--teacher", str(tmp_path / "missing")])
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_compute_dtype_reaches_the_run_and_guards_resume(tmp_path):
+    common = ["--preset", "test", "--routine", "expert", "--steps", "256",
+              "--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs"),
+              "--no-progress"]
+    pointnav.main(common + ["--compute-dtype", "bfloat16"])
+    out = tmp_path / "results" / "pointnav" / "test" / "terminal"
+    with open(out / "expert.config.json") as f:
+        saved = json.load(f)
+    assert saved["train"]["net"]["compute_dtype"] == "bfloat16"
+    # The float32 run of the same command is another run: the bfloat16 checkpoint is refused.
+    with pytest.raises(ValueError, match="config"):
+        pointnav.main(common)

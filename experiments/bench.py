@@ -5,6 +5,7 @@ compile time and memory, on whatever device JAX sees.
     python experiments/bench.py                       # the paper world, GPU-sized batches
     python experiments/bench.py --quick               # a small CPU-sized version
     python experiments/bench.py --sections env --batch-sizes 1024 4096
+    python experiments/bench.py --sections cost       # FLOPs per env step, nothing run
 
 Writes ``results/bench/<device>.json`` and ``results/bench/<device>.md``. Every figure is the
 median of ``--repeats`` timed calls after one warm-up call (whose time, minus the median, is
@@ -395,9 +396,11 @@ def markdown(report: dict) -> str:
     def mb(x):
         return "-" if x is None else f"{x / 2**20:,.0f}"
 
+    timed = any(report.get(k) for k in ("env", "train", "mpe", "profile"))
     lines = [f"# Benchmark on {report['device']}", "",
-             f"jax {report['jax']}, {report['backend']}; command: `{report['command']}`; "
-             f"median of {report['repeats']} calls after a warm-up.", ""]
+             f"jax {report['jax']}, {report['backend']}; command: `{report['command']}`"
+             + (f"; median of {report['repeats']} calls after a warm-up." if timed else "."),
+             ""]
     if report.get("env"):
         lines += ["## Environment (step + view, random actions)", "",
                   "| view | image | batch | frames/s | compile s | compiled MiB |",

@@ -224,6 +224,15 @@ def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: 
     return res
 
 
+def piece_cost(piece: tuple[Callable, tuple] | None) -> dict:
+    """:func:`compiled_cost` of one :class:`UpdateParts` piece, compiled but not run (empty
+    for ``None`` or where the backend gives no cost analysis)."""
+    if piece is None:
+        return {}
+    fn, args = piece
+    return compiled_cost(fn.lower(*args).compile())
+
+
 class UpdateParts(NamedTuple):
     """The pieces of one training update, each a jitted function with its arguments, so that
     they can be timed or costed one by one.
@@ -303,7 +312,7 @@ def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs
     parts = update_parts(cfg, trainer, state, env_params, teacher_params)
     roll = time_call(*parts.collect, repeats)
     fwd = time_call(*parts.forward, repeats)
-    teach = {} if parts.teacher is None else time_call(*parts.teacher, repeats)
+    teach = piece_cost(parts.teacher)  # counted, not timed: the rollout's time includes it
     grad = time_call(*parts.grad, repeats)
 
     grads_per_update = parts.grads_per_update
@@ -351,15 +360,10 @@ def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: i
         task, routine, preset, num_envs, 1, 1, compute_dtype, conv_impl="lax")
     parts = update_parts(cfg, trainer, state, env_params, teacher_params, abstract=True)
 
-    def cost(piece):
-        if piece is None:
-            return {"flops": 0.0, "bytes_accessed": 0.0}
-        fn, args = piece
-        return compiled_cost(fn.lower(*args).compile())
-
-    fwd, teach, grad = cost(parts.forward), cost(parts.teacher), cost(parts.grad)
+    fwd, teach, grad = (piece_cost(p) for p in (parts.forward, parts.teacher, parts.grad))
     if "flops" not in fwd or "flops" not in grad:
         raise RuntimeError(f"{jax.default_backend()} gives no XLA cost analysis")
+    teach = teach or {"flops": 0.0, "bytes_accessed": 0.0}  # RL: no teacher
     per_step = 1.0 / cfg.steps_per_update
     rollout_flops = (fwd["flops"] + teach["flops"]) * cfg.rollout_len * per_step
     sgd_flops = grad["flops"] * parts.grads_per_update * per_step

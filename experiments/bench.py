@@ -66,12 +66,17 @@ def compiled_bytes(compiled: Any) -> int | None:
         return None
 
 
-def compiled_cost(compiled: Any) -> dict:
-    """XLA's FLOP and memory-traffic counts of one compiled executable: ``{"flops",
-    "bytes_accessed"}`` (empty where the backend gives none). XLA counts a ``while`` body (every
+def xla_cost(lowered: Any) -> dict:
+    """XLA's FLOP and memory-traffic counts of one lowered (not yet optimised) computation:
+    ``{"flops", "bytes_accessed"}`` (empty where the backend gives none).
+
+    The unoptimised HLO is counted, not the compiled executable, because a GPU executable hands
+    its convolutions and matmuls to cuDNN and cuBLAS as custom calls, which XLA's cost analysis
+    counts as nothing (on an H100 the expert's compiled update counted 1% of its FLOPs). Bytes are
+    therefore traffic before fusion, an upper bound. XLA counts a ``while`` body (every
     ``lax.scan``) once, not once per trip, so only loop-free functions give whole counts."""
     try:
-        cost = compiled.cost_analysis()
+        cost = lowered.cost_analysis()
     except Exception:  # not every backend reports it
         return {}
     if isinstance(cost, (list, tuple)):  # older jax: one dict per computation
@@ -85,7 +90,8 @@ def time_call(fn: Callable, args: tuple, repeats: int) -> dict:
     """Compile ``fn`` (a jitted function) on ``args``, run it once to warm up, then
     ``repeats`` times; returns seconds (median, all), compile seconds and memory."""
     t0 = time.perf_counter()
-    compiled = fn.lower(*args).compile()
+    lowered = fn.lower(*args)
+    compiled = lowered.compile()
     compile_s = time.perf_counter() - t0
     out = compiled(*args)
     jax.block_until_ready(out)
@@ -100,7 +106,7 @@ def time_call(fn: Callable, args: tuple, repeats: int) -> dict:
         "times_s": times,
         "compile_s": compile_s,
         "compiled_bytes": compiled_bytes(compiled),
-        **compiled_cost(compiled),
+        **xla_cost(lowered),
     }
 
 
@@ -225,12 +231,12 @@ def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: 
 
 
 def piece_cost(piece: tuple[Callable, tuple] | None) -> dict:
-    """:func:`compiled_cost` of one :class:`UpdateParts` piece, compiled but not run (empty
-    for ``None`` or where the backend gives no cost analysis)."""
+    """:func:`xla_cost` of one :class:`UpdateParts` piece, lowered but neither compiled nor
+    run (empty for ``None`` or where the backend gives no cost analysis)."""
     if piece is None:
         return {}
     fn, args = piece
-    return compiled_cost(fn.lower(*args).compile())
+    return xla_cost(fn.lower(*args))
 
 
 class UpdateParts(NamedTuple):
@@ -294,7 +300,8 @@ def update_parts(cfg: Any, trainer: Trainer, state: Any, env_params: Any, teache
 
 
 def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
-                  updates: int, repeats: int, compute_dtype: str = "float32") -> dict:
+                  updates: int, repeats: int, compute_dtype: str = "float32",
+                  conv_impl: str = "auto") -> dict:
     """Where one training update's time goes, and at what rate it computes.
 
     Times, each a median of ``repeats`` jitted calls: a whole update (from a chunk of
@@ -306,7 +313,7 @@ def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs
     FLOP/s and bytes/s of each phase.
     """
     cfg, trainer, state, env_params, teacher_params = train_setup(
-        task, routine, preset, num_envs, updates, 1, compute_dtype)
+        task, routine, preset, num_envs, updates, 1, compute_dtype, conv_impl)
     full = time_call(trainer.chunk(0), (state, env_params, teacher_params), repeats)
     update_s = full["median_s"] / cfg.updates_per_chunk
     parts = update_parts(cfg, trainer, state, env_params, teacher_params)
@@ -335,6 +342,7 @@ def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs
             grad_tb_per_s=grad["bytes_accessed"] / grad["median_s"] / 1e12,
             grad_flops_per_byte=grad["flops"] / max(grad["bytes_accessed"], 1.0),
             update_tflops=(rollout_flops + sgd_flops) / update_s / 1e12,
+            flops_from="hlo",
         )
     return out
 
@@ -346,7 +354,7 @@ TARGET_RATES = {"1M": 1_000_000, "200k": 200_000, "50M in 10 min": 50_000_000 / 
 def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
                compute_dtype: str = "float32") -> dict:
     """FLOPs and bytes per env step of ``routine``'s training, from XLA's cost analysis,
-    without running anything: the pieces of one update are compiled (convs as
+    without running anything: the pieces of one update are lowered (convs as
     ``lax.conv_general_dilated``, the form a GPU runs) on abstract arguments and their counts
     scaled by how often an update runs them (the policy forward and the teacher action
     ``rollout_len`` times, the minibatch gradient ``epochs x minibatches`` times).
@@ -451,8 +459,9 @@ def markdown(report: dict) -> str:
         lines += ["## Profile of one training update", "",
                   "Time per update split into the rollout (env step + view + policy forward) "
                   "and SGD (everything else); `grads` is the minibatch gradients alone. FLOPs "
-                  "and bytes are XLA's cost analysis of one policy forward and one minibatch "
-                  "gradient, scaled by how often an update runs them.", "",
+                  "and bytes are XLA's cost analysis of the unoptimised HLO of one policy "
+                  "forward and one minibatch gradient, scaled by how often an update runs them "
+                  "(bytes are traffic before fusion, an upper bound).", "",
                   "| routine | compute | envs x steps | frames/s | update s | rollout | SGD | "
                   "of which grads | GFLOP/step | rollout TFLOP/s | grad TFLOP/s | grad TB/s | "
                   "grad FLOP/byte |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -460,12 +469,18 @@ def markdown(report: dict) -> str:
         def f(r, key, fmt):
             return "-" if r.get(key) is None else format(r[key], fmt)
 
+        legacy = False
         for r in report["profile"]:
             if "error" in r:
                 lines.append(f"| {r['routine']} | {r['compute_dtype']} | failed: "
                              f"{r['error'][:80]} |" + " |" * 10)
                 continue
             u = r["update_s"]
+            if r.get("flops_from") != "hlo":
+                # Counted from the compiled executable by an older bench.py: on a GPU that
+                # misses every cuDNN/cuBLAS call, so the counts are not shown.
+                legacy = True
+                r = {k: v for k, v in r.items() if "flops" not in k and "tb_per_s" not in k}
             gflop = None if "flops_per_step" not in r else r["flops_per_step"] / 1e9
             lines.append(
                 f"| {r['routine']} | {r['compute_dtype']} | {r['num_envs']:,} x "
@@ -474,6 +489,10 @@ def markdown(report: dict) -> str:
                 f"{'-' if gflop is None else f'{gflop:.3f}'} | {f(r, 'rollout_tflops', '.1f')} | "
                 f"{f(r, 'grad_tflops', '.1f')} | {f(r, 'grad_tb_per_s', '.2f')} | "
                 f"{f(r, 'grad_flops_per_byte', '.0f')} |")
+        if legacy:
+            lines += ["", "Rows without FLOP counts were profiled by a bench.py that counted "
+                      "the compiled executable, which on a GPU leaves out the convolutions and "
+                      "matmuls that cuDNN and cuBLAS run; the cost section gives the counts."]
         lines.append("")
     if report.get("cost"):
         names = list(TARGET_RATES)

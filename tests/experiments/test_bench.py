@@ -5,10 +5,14 @@ import json
 import os
 import sys
 
+import jax
+import jax.numpy as jnp
 import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "experiments"))
 import bench  # noqa: E402
+
+from g2p_envs.pointnav import PRESETS, PointNav  # noqa: E402
 
 
 def test_bench_writes_both_sections(tmp_path):
@@ -59,9 +63,42 @@ def test_profile_section_splits_an_update(tmp_path):
     assert row["rollout_s"] + row["sgd_s"] == pytest.approx(row["update_s"])
     assert row["frames_per_s"] == pytest.approx(4 * row["rollout_len"] / row["update_s"])
     assert row["grads_per_update"] == 4 * 2  # the test preset: 4 PPO epochs x 2 minibatches
-    if "flops_per_step" in row:  # XLA's CPU backend reports a cost analysis
-        assert row["flops_per_step"] > 0
-    assert "| expert | float32 | 4 x" in (tmp_path / "prof.md").read_text()
+    # FLOPs come from the unoptimised HLO, so the profile counts what the cost section counts
+    # for the same update (which lowers its pieces without running them).
+    assert row["flops_from"] == "hlo" and row["flops_per_step"] > 0
+    md = (tmp_path / "prof.md").read_text()
+    assert "| expert | float32 | 4 x" in md and "cuDNN" not in md
+
+
+def test_profile_counts_what_the_cost_section_counts():
+    # Both count the unoptimised HLO of the same update, so with the same conv form (the one a
+    # GPU runs) they agree, though the profile runs its rollout and the cost section does not.
+    task = PointNav(PRESETS["test"])
+    preset = bench.pn.TRAIN_PRESETS["test"]
+    prof = bench.bench_profile(task, "gridtopix", preset, 4, 1, 1, conv_impl="lax")
+    cost = bench.bench_cost(task, "gridtopix", preset, 4)
+    assert prof["flops_per_step"] == pytest.approx(cost["flops_per_step"], rel=1e-6)
+
+
+def test_xla_cost_counts_a_conv_exactly():
+    x, w = jnp.zeros((8, 32, 32, 3)), jnp.zeros((3, 3, 3, 16))
+    conv = jax.jit(lambda x, w: jax.lax.conv_general_dilated(
+        x, w, (1, 1), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC")))
+    # A multiply and an add per kernel tap, input channel, output channel and output pixel.
+    assert bench.xla_cost(conv.lower(x, w))["flops"] == 2 * 3 * 3 * 3 * 16 * 30 * 30 * 8
+
+
+def test_profile_rows_counted_from_the_compiled_executable_show_no_flops():
+    # Rows written before the counts came from the HLO (on a GPU they missed every cuDNN and
+    # cuBLAS call) keep their times but not their FLOP columns.
+    row = {"routine": "expert", "compute_dtype": "float32", "num_envs": 2, "rollout_len": 3,
+           "frames_per_s": 10.0, "update_s": 0.6, "rollout_s": 0.1, "sgd_s": 0.5,
+           "sgd_grad_s": 0.4, "flops_per_step": 1e6, "grad_tflops": 9.0}
+    md = bench.markdown({"device": "d", "backend": "gpu", "jax": "0", "command": "c",
+                         "repeats": 1, "profile": [row]})
+    line = next(x for x in md.splitlines() if x.startswith("| expert |"))
+    assert "| 10 | 0.600 | 17% | 83% | 67% | - | - | - |" in line
+    assert "cuDNN and cuBLAS" in md
 
 
 def test_bench_refuses_bad_sizes():

@@ -310,7 +310,7 @@ def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs
     optimiser, the minibatch gathers and GAE. FLOPs and bytes come from XLA's cost analysis of
     loop-free functions (one policy forward over the batch, one teacher action for imitation,
     one minibatch gradient), scaled by how often an update runs them, so rates are achieved
-    FLOP/s and bytes/s of each phase.
+    FLOP/s and bytes/s of each phase (none with a chunked encoder, whose loop XLA counts once).
     """
     cfg, trainer, state, env_params, teacher_params = train_setup(
         task, routine, preset, num_envs, updates, 1, compute_dtype, conv_impl)
@@ -332,7 +332,9 @@ def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs
         "rollout_s": roll["median_s"], "sgd_s": sgd_s,
         "sgd_grad_s": grad["median_s"] * grads_per_update, "grads_per_update": grads_per_update,
     }
-    if "flops" in fwd and "flops" in grad:
+    out["encode_chunks"] = cfg.net.encode_chunks
+    # A chunked encoder runs in a loop whose body XLA counts once: no FLOP rates then.
+    if "flops" in fwd and "flops" in grad and cfg.net.encode_chunks == 1:
         rollout_flops = (fwd["flops"] + teach.get("flops", 0.0)) * cfg.rollout_len
         sgd_flops = grad["flops"] * grads_per_update
         out.update(
@@ -352,7 +354,7 @@ TARGET_RATES = {"1M": 1_000_000, "200k": 200_000, "50M in 10 min": 50_000_000 / 
 
 
 def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
-               compute_dtype: str = "float32") -> dict:
+               compute_dtype: str = "float32", memory: bool = False) -> dict:
     """FLOPs and bytes per env step of ``routine``'s training, from XLA's cost analysis,
     without running anything: the pieces of one update are lowered (convs as
     ``lax.conv_general_dilated``, the form a GPU runs) on abstract arguments and their counts
@@ -363,9 +365,29 @@ def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: i
     learner's own view, nor the optimiser; inside the gradient the GRU's ``lax.scan`` over time
     is counted for one step (XLA counts a loop body once), so the totals are lower bounds.
     ``tflops_at`` gives the FLOP/s each of :data:`TARGET_RATES` would take.
+
+    With ``memory``, one whole update chunk is also compiled (not run) for XLA's estimate of
+    its memory (``chunk_compiled_bytes``: arguments + outputs + temporaries), to see whether a
+    configuration fits a device before any device time is spent on it. The estimate is the
+    compiling backend's: fusion and conv workspaces differ between a CPU and a GPU. The memory
+    is that of the preset's ``encode_chunks``; the FLOPs are always counted with one chunk,
+    since XLA would count a chunked encoder's loop body once (rematerialisation's extra
+    encoder forward is not counted).
     """
     cfg, trainer, state, env_params, teacher_params = train_setup(
-        task, routine, preset, num_envs, 1, 1, compute_dtype, conv_impl="lax")
+        task, routine, dataclasses.replace(preset, encode_chunks=1), num_envs, 1, 1,
+        compute_dtype, conv_impl="lax")
+    extra = {"encode_chunks": preset.encode_chunks if cfg.view != "grid" else 1}
+    if memory:
+        t = time.perf_counter()
+        setup = (trainer, state, env_params, teacher_params)
+        if extra["encode_chunks"] != 1:
+            setup = train_setup(task, routine, preset, num_envs, 1, 1, compute_dtype,
+                                conv_impl="lax")[1:]
+        chunk = setup[0].chunk(0).lower(*setup[1:]).compile()
+        extra.update(chunk_compiled_bytes=compiled_bytes(chunk),
+                     chunk_compile_s=time.perf_counter() - t)
+        del chunk
     parts = update_parts(cfg, trainer, state, env_params, teacher_params, abstract=True)
 
     fwd, teach, grad = (piece_cost(p) for p in (parts.forward, parts.teacher, parts.grad))
@@ -385,6 +407,7 @@ def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: i
         "bytes_per_step": (fwd["bytes_accessed"] + teach["bytes_accessed"]) * cfg.rollout_len
         * per_step + grad["bytes_accessed"] * parts.grads_per_update * per_step,
         "tflops_at": {name: flops * rate / 1e12 for name, rate in TARGET_RATES.items()},
+        **extra,
     }
 
 
@@ -476,7 +499,7 @@ def markdown(report: dict) -> str:
                              f"{r['error'][:80]} |" + " |" * 10)
                 continue
             u = r["update_s"]
-            if r.get("flops_from") != "hlo":
+            if r.get("flops_from") != "hlo" and "encode_chunks" not in r:
                 # Counted from the compiled executable by an older bench.py: on a GPU that
                 # misses every cuDNN/cuBLAS call, so the counts are not shown.
                 legacy = True
@@ -496,6 +519,7 @@ def markdown(report: dict) -> str:
         lines.append("")
     if report.get("cost"):
         names = list(TARGET_RATES)
+        memory = any("chunk_compiled_bytes" in r for r in report["cost"])
         lines += ["## FLOPs per env step of training (XLA cost analysis, nothing run)", "",
                   "Networks, teacher view and losses of one update over its env steps; the "
                   "env step, the learner's view and the optimiser are not counted, and the "
@@ -503,12 +527,13 @@ def markdown(report: dict) -> str:
                   "The last columns are the FLOP/s a training rate would take.", "",
                   "| routine | view | image | compute | envs x steps | rollout GFLOP/step | "
                   "SGD GFLOP/step | GFLOP/step | "
-                  + " | ".join(f"TFLOP/s at {n}" for n in names) + " |",
-                  "|" + "---|" * (8 + len(names))]
+                  + " | ".join(f"TFLOP/s at {n}" for n in names) + " |"
+                  + (" encode chunks | chunk MiB (XLA estimate) |" if memory else ""),
+                  "|" + "---|" * (8 + len(names) + 2 * memory)]
         for r in report["cost"]:
             if "error" in r:
                 lines.append(f"| {r['routine']} | | | {r['compute_dtype']} | failed: "
-                             f"{r['error'][:80]} |" + " |" * (3 + len(names)))
+                             f"{r['error'][:80]} |" + " |" * (3 + len(names) + 2 * memory))
                 continue
             image = "-" if r["view"] == "grid" else r["image_size"]
             lines.append(
@@ -516,7 +541,9 @@ def markdown(report: dict) -> str:
                 f"{r['num_envs']:,} x {r['rollout_len']} | "
                 f"{r['rollout_flops_per_step'] / 1e9:.3f} | {r['sgd_flops_per_step'] / 1e9:.3f} | "
                 f"{r['flops_per_step'] / 1e9:.3f} | "
-                + " | ".join(f"{r['tflops_at'][n]:,.1f}" for n in names) + " |")
+                + " | ".join(f"{r['tflops_at'][n]:,.1f}" for n in names) + " |"
+                + (f" {r.get('encode_chunks', 1)} | {mb(r.get('chunk_compiled_bytes'))} |"
+                   if memory else ""))
         lines.append("")
     return "\n".join(lines)
 
@@ -543,6 +570,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--devices", type=int, nargs="+", default=[1],
                    help="device counts of the training benchmark (fixed batch per device)")
     p.add_argument("--repeats", type=int, default=None)
+    p.add_argument("--encode-chunks", type=int, default=None, metavar="K",
+                   help="pixel learners' losses encode frames in K rematerialised chunks "
+                   "(default: the train preset's)")
+    p.add_argument("--memory", action="store_true",
+                   help="cost section: also compile one update chunk for XLA's memory estimate")
     p.add_argument("--quick", action="store_true", help="small sizes that finish on a CPU")
     p.add_argument("--out", default="results/bench")
     p.add_argument("--name", default=None, help="output file stem (default: the device)")
@@ -555,7 +587,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.updates = args.updates or (1 if q else 4)
     args.repeats = args.repeats or (2 if q else 5)
     if min(args.batch_sizes + args.image_sizes + args.devices
-           + [args.env_steps, args.updates, args.repeats]) <= 0:
+           + [args.env_steps, args.updates, args.repeats, args.encode_chunks or 1]) <= 0:
         p.error("sizes, steps, updates, repeats and device counts must be positive")
     if max(args.devices) > jax.device_count():
         p.error(f"--devices {max(args.devices)}: only {jax.device_count()} devices are visible")
@@ -569,7 +601,8 @@ def main(argv: list[str] | None = None) -> dict:
         "device": device_name(), "backend": jax.default_backend(), "jax": jax.__version__,
         "python": platform.python_version(), "repeats": args.repeats,
         "command": " ".join(["python", "experiments/bench.py", *given]),
-        "world": args.world, "train_preset": args.train_preset, "env": [], "train": [],
+        "world": args.world, "train_preset": args.train_preset,
+        "encode_chunks": args.encode_chunks, "env": [], "train": [],
         "mpe": [], "profile": [], "cost": [],
     }
     os.makedirs(args.out, exist_ok=True)
@@ -580,6 +613,12 @@ def main(argv: list[str] | None = None) -> dict:
             json.dump(report, f, indent=2)
         with open(stem + ".md", "w") as f:
             f.write(markdown(report))
+
+    def train_preset() -> pn.TrainPreset:
+        preset = pn.TRAIN_PRESETS[args.train_preset]
+        if args.encode_chunks is not None:
+            preset = dataclasses.replace(preset, encode_chunks=args.encode_chunks)
+        return preset
 
     built: list[PointNav] = []
 
@@ -607,7 +646,7 @@ def main(argv: list[str] | None = None) -> dict:
                 save()
 
     def train_section():
-        preset = pn.TRAIN_PRESETS[args.train_preset]
+        preset = train_preset()
         per_device = args.train_envs or preset.num_envs
         task = world(args.train_image)
         for routine in args.routines:
@@ -638,7 +677,7 @@ def main(argv: list[str] | None = None) -> dict:
                 save()
 
     def profile_section():
-        preset = pn.TRAIN_PRESETS[args.train_preset]
+        preset = train_preset()
         task = world(args.train_image)
         for routine in args.routines:
             for dtype in args.dtypes:
@@ -654,7 +693,7 @@ def main(argv: list[str] | None = None) -> dict:
                 save()
 
     def cost_section():
-        preset = pn.TRAIN_PRESETS[args.train_preset]
+        preset = train_preset()
         for routine in args.routines:
             # The expert's grid view has no camera: one image size is enough.
             sizes = args.image_sizes[:1] if routine == "expert" else args.image_sizes
@@ -662,7 +701,8 @@ def main(argv: list[str] | None = None) -> dict:
                 for dtype in args.dtypes:
                     row = {"routine": routine, "compute_dtype": dtype,
                            **guarded(bench_cost, world(size), routine, preset,
-                                     args.train_envs or preset.num_envs, dtype)}
+                                     args.train_envs or preset.num_envs, dtype,
+                                     args.memory)}
                     report["cost"].append(row)
                     shown = row.get("error") or (
                         f"{row['flops_per_step'] / 1e9:.3f} GFLOP per env step")

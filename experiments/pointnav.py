@@ -67,6 +67,9 @@ class TrainPreset:
     grid_conv_widths: tuple[int, ...] | None = None  # None: the paper's widths
     pixel_conv_widths: tuple[int, ...] | None = None
     eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
+    # Pixel learners' losses encode their frames in this many rematerialised chunks (memory
+    # for compute; see NetConfig.encode_chunks).
+    encode_chunks: int = 1
 
 
 TRAIN_PRESETS = {
@@ -81,10 +84,13 @@ TRAIN_PRESETS = {
                              grid_conv_widths=(16, 32, 32, 32),
                              pixel_conv_widths=(16, 32, 16), eval_fracs=(0.1, 0.5, 1.0),
                              action_bias=(-3.0, 0.0, 0.0, 0.0)),
-    # The paper's sizes: SimpleCNN/GRU 512 and 50M steps per routine.
+    # The paper's sizes: SimpleCNN/GRU 512 and 50M steps per routine. The pixel losses encode
+    # their 32k frames per minibatch in 8 chunks: at 256x256 the whole batch's conv activations
+    # need about 105 GiB by XLA's estimate, 8 chunks about 41 (results/bench/cpu-memory-*.md),
+    # so a pixel run fits one 80 GB H100.
     "paper": TrainPreset(steps=50_000_000, expert_steps=50_000_000, num_envs=1024,
                          rollout_len=128, hidden_size=512, feature_size=512,
-                         num_minibatches=4, il_epochs=2),
+                         num_minibatches=4, il_epochs=2, encode_chunks=8),
     # Seconds-long runs for smoke tests.
     "test": TrainPreset(steps=4096, expert_steps=4096, num_envs=8, rollout_len=16,
                         hidden_size=16, feature_size=16, num_minibatches=2, il_epochs=1,
@@ -102,7 +108,7 @@ def net_config(view: str, preset: TrainPreset) -> NetConfig:
         return NetConfig(encoder="grid_cnn", image_key="map", conv_widths=preset.grid_conv_widths,
                          **common)
     return NetConfig(encoder="simple_cnn", image_key="rgb", conv_widths=preset.pixel_conv_widths,
-                     **common)
+                     encode_chunks=preset.encode_chunks, **common)
 
 
 def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int) -> TrainConfig:

@@ -29,7 +29,7 @@ from g2p_jax.runner import run
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The options every experiment script shares: --steps, --seed, --teacher, --results,
-    --runs, --fresh, --no-progress, --devices, --time-limit, --compute-dtype."""
+    --runs, --fresh, --no-progress, --devices, --time-limit, --compute-dtype, --encode-chunks."""
     p.add_argument("--steps", type=int, default=None,
                    help="environment-step budget of every routine run (default: the preset's)")
     p.add_argument("--seed", type=int, default=0, help="training seed")
@@ -46,14 +46,19 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    "command resumes")
     p.add_argument("--compute-dtype", default="float32", choices=sorted(COMPUTE_DTYPES),
                    help="dtype of the learners' convs and linear layers (params stay float32)")
+    p.add_argument("--encode-chunks", type=int, default=None, metavar="K",
+                   help="the learners' losses encode their frames in K rematerialised chunks: "
+                   "less memory, about one more encoder forward (default: the preset's)")
 
 
 def apply_run_arguments(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
     """``cfg`` with the options of :func:`add_run_arguments` that shape a run (the compute
-    dtype) applied. A checkpoint made with another dtype is then refused on resume, since the
-    configs differ."""
-    return dataclasses.replace(
-        cfg, net=dataclasses.replace(cfg.net, compute_dtype=args.compute_dtype))
+    dtype, the encode chunks) applied. A checkpoint made with other values is then refused on
+    resume, since the configs differ."""
+    net = dataclasses.replace(cfg.net, compute_dtype=args.compute_dtype)
+    if args.encode_chunks is not None:
+        net = dataclasses.replace(net, encode_chunks=args.encode_chunks)
+    return dataclasses.replace(cfg, net=net)
 
 
 def check_run_arguments(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -64,6 +69,8 @@ def check_run_arguments(p: argparse.ArgumentParser, args: argparse.Namespace) ->
         p.error("--steps must be positive")
     if args.time_limit is not None and args.time_limit <= 0:
         p.error("--time-limit must be positive")
+    if args.encode_chunks is not None and args.encode_chunks < 1:
+        p.error("--encode-chunks must be >= 1")
     if args.teacher is not None and not os.path.exists(args.teacher):
         p.error(f"--teacher {args.teacher} does not exist")
 

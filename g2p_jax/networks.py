@@ -69,6 +69,11 @@ class NetConfig:
             policy's log-prior over actions; ``None`` for zeros (a uniform initial policy).
         compute_dtype: "float32" or "bfloat16": the dtype the encoder's convs and linear layers
             compute in (params stay float32; the features, GRU and heads are float32).
+        encode_chunks: a loss over stored sequences (:func:`g2p_jax.rollout.unroll`) encodes
+            its T * n frames in this many sequential chunks, each rematerialised in the
+            backward pass, so the gradient holds one chunk's conv activations at a time instead
+            of all of them; the same result for about one more encoder forward per gradient.
+            1 encodes all frames in one batch.
     """
 
     encoder: str
@@ -84,6 +89,7 @@ class NetConfig:
     conv_impl: str = "auto"
     action_bias: tuple[float, ...] | None = None
     compute_dtype: str = "float32"
+    encode_chunks: int = 1
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -95,6 +101,8 @@ class NetConfig:
         if self.compute_dtype not in COMPUTE_DTYPES:
             raise ValueError(f"compute_dtype {self.compute_dtype!r}: choose from "
                              f"{sorted(COMPUTE_DTYPES)}")
+        if self.encode_chunks < 1:
+            raise ValueError(f"encode_chunks must be >= 1, got {self.encode_chunks}")
         if self.action_bias is not None and len(self.action_bias) != self.num_actions:
             raise ValueError("action_bias needs one value per action")
         spec = ENCODERS[self.encoder]

@@ -224,12 +224,30 @@ def unroll(
     """Re-run a recurrent policy over a stored sequence (for the loss).
 
     obs: ``[T, n, ...]``; start: bool[T, n]; carry: f32[n, H] at the sequence's start.
-    All T * n observations are encoded in one batch; only the recurrent core is scanned.
+    All T * n observations are encoded in one batch (or in ``network.config.encode_chunks``
+    rematerialised chunks, which must divide T * n); only the recurrent core is scanned.
     Returns pi with logits f32[T, n, num_actions] and values f32[T, n].
     """
     steps, n = start.shape
-    flat = jax.tree.map(lambda x: x.reshape((steps * n,) + x.shape[2:]), obs)
-    features = network.apply(params, flat, method=ActorCritic.encode)
+    total, chunks = steps * n, network.config.encode_chunks
+    flat = jax.tree.map(lambda x: x.reshape((total,) + x.shape[2:]), obs)
+
+    def encode(params, x):
+        return network.apply(params, x, method=ActorCritic.encode)
+
+    if chunks == 1:
+        features = encode(params, flat)
+    else:
+        if total % chunks:
+            raise ValueError(f"encode_chunks={chunks} does not divide the {steps} x {n} = "
+                             f"{total} frames of the sequence batch")
+        split = jax.tree.map(lambda x: x.reshape((chunks, total // chunks) + x.shape[1:]), flat)
+        # checkpoint: the backward pass recomputes each chunk's activations when it reaches
+        # that chunk, so only one chunk's are alive at a time (a 256x256 SimpleCNN keeps over
+        # 1 MB of them per frame, tens of GB for a paper-sized minibatch of 32k frames).
+        encode_chunk = jax.checkpoint(encode)
+        features = jax.lax.map(lambda x: encode_chunk(params, x), split)
+        features = features.reshape((total,) + features.shape[2:])
     features = features.reshape((steps, n) + features.shape[1:])
 
     def body(carry, inputs):

@@ -113,7 +113,7 @@ def test_cost_section_counts_per_env_step(tmp_path):
             "--sections", "cost", "--world", "test", "--train-preset", "test",
             "--train-envs", str(envs), "--routines", "gridtopix", "directpix",
             "--image-sizes", "64", "--dtypes", "float32", "--out", str(tmp_path),
-            "--name", f"cost{envs}",
+            "--name", f"cost{envs}", "--memory",
         ])
         for r in report["cost"]:
             assert "error" not in r, r
@@ -129,4 +129,20 @@ def test_cost_section_counts_per_env_step(tmp_path):
     # GridToPix's rollout also runs the grid teacher (its view and forward) every step.
     assert rows["gridtopix", 4]["rollout_flops_per_step"] > rows["directpix", 4][
         "rollout_flops_per_step"]
-    assert "TFLOP/s at 50M in 10 min" in (tmp_path / "cost4.md").read_text()
+    md = (tmp_path / "cost4.md").read_text()
+    assert "TFLOP/s at 50M in 10 min" in md and "chunk MiB (XLA estimate)" in md
+    for routine in ("gridtopix", "directpix"):
+        # Twice the envs: a rollout and minibatches twice as large to hold.
+        assert rows[routine, 8]["chunk_compiled_bytes"] > rows[routine, 4]["chunk_compiled_bytes"]
+
+
+def test_cost_counts_flops_with_one_chunk_and_memory_with_the_presets():
+    task = PointNav(PRESETS["test"])
+    preset = bench.pn.TRAIN_PRESETS["test"]
+    one = bench.bench_cost(task, "directpix", preset, 4)
+    four = bench.bench_cost(task, "directpix", bench.dataclasses.replace(preset, encode_chunks=4),
+                            4, memory=True)
+    # A chunked encoder is a loop whose body XLA would count once; the math is the same.
+    assert four["flops_per_step"] == pytest.approx(one["flops_per_step"], rel=1e-6)
+    assert (one["encode_chunks"], four["encode_chunks"]) == (1, 4)
+    assert four["chunk_compiled_bytes"] > 0

@@ -33,6 +33,8 @@ def test_bad_arguments_are_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         pointnav.main(["--steps", "-5"])
     with pytest.raises(SystemExit):
+        pointnav.main(["--encode-chunks", "0"])
+    with pytest.raises(SystemExit):
         pointnav.main(["--routine", "gridtopix", "--teacher", str(tmp_path / "missing")])
     assert "does not exist" in capsys.readouterr().err
 
@@ -41,11 +43,12 @@ def test_compute_dtype_reaches_the_run_and_guards_resume(tmp_path):
     common = ["--preset", "test", "--routine", "expert", "--steps", "256",
               "--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs"),
               "--no-progress"]
-    pointnav.main(common + ["--compute-dtype", "bfloat16"])
+    pointnav.main(common + ["--compute-dtype", "bfloat16", "--encode-chunks", "2"])
     out = tmp_path / "results" / "pointnav" / "test" / "terminal"
     with open(out / "expert.config.json") as f:
         saved = json.load(f)
     assert saved["train"]["net"]["compute_dtype"] == "bfloat16"
+    assert saved["train"]["net"]["encode_chunks"] == 2
     # The float32 run of the same command is another run: the bfloat16 checkpoint is refused.
     with pytest.raises(ValueError, match="config"):
         pointnav.main(common)

@@ -377,7 +377,7 @@ def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: i
     cfg, trainer, state, env_params, teacher_params = train_setup(
         task, routine, dataclasses.replace(preset, encode_chunks=1), num_envs, 1, 1,
         compute_dtype, conv_impl="lax")
-    extra = {"encode_chunks": preset.encode_chunks if cfg.view != "grid" else 1}
+    extra = {"encode_chunks": pn.net_config(cfg.view, preset).encode_chunks}
     if memory:
         t = time.perf_counter()
         setup = (trainer, state, env_params, teacher_params)

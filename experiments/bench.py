@@ -588,7 +588,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.repeats = args.repeats or (2 if q else 5)
     if min(args.batch_sizes + args.image_sizes + args.devices
            + [args.env_steps, args.updates, args.repeats, args.encode_chunks or 1]) <= 0:
-        p.error("sizes, steps, updates, repeats and device counts must be positive")
+        p.error("sizes, steps, updates, repeats, encode chunks and device counts must be "
+                "positive")
     if max(args.devices) > jax.device_count():
         p.error(f"--devices {max(args.devices)}: only {jax.device_count()} devices are visible")
     return args

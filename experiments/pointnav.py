@@ -86,8 +86,8 @@ TRAIN_PRESETS = {
                              action_bias=(-3.0, 0.0, 0.0, 0.0)),
     # The paper's sizes: SimpleCNN/GRU 512 and 50M steps per routine. The pixel losses encode
     # their 32k frames per minibatch in 8 chunks: at 256x256 the whole batch's conv activations
-    # need about 105 GiB by XLA's estimate, 8 chunks about 41 (results/bench/cpu-memory-*.md),
-    # so a pixel run fits one 80 GB H100.
+    # need about 105 GiB by XLA's CPU estimate, 8 chunks about 41 (results/bench/cpu-memory-*.md),
+    # which should fit one 80 GB H100 (not yet run on a GPU).
     "paper": TrainPreset(steps=50_000_000, expert_steps=50_000_000, num_envs=1024,
                          rollout_len=128, hidden_size=512, feature_size=512,
                          num_minibatches=4, il_epochs=2, encode_chunks=8),

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import os
 import platform
@@ -37,7 +38,7 @@ from g2p_envs.core import wrap_for_training  # noqa: E402
 from g2p_envs.pointnav import PRESETS, REWARD_STRUCTURES, PointNav  # noqa: E402
 from g2p_jax.distill import distill_loss_fn  # noqa: E402
 from g2p_jax.experiment import device_name  # noqa: E402
-from g2p_jax.networks import ActorCritic, init_params  # noqa: E402
+from g2p_jax.networks import CONV_IMPLS, ActorCritic, init_params  # noqa: E402
 from g2p_jax.parallel import make_mesh  # noqa: E402
 from g2p_jax.ppo import ppo_batch, ppo_loss_fn  # noqa: E402
 from g2p_jax.rollout import agent_start, policy_teacher, rollout  # noqa: E402
@@ -505,8 +506,10 @@ def markdown(report: dict) -> str:
                 legacy = True
                 r = {k: v for k, v in r.items() if "flops" not in k and "tb_per_s" not in k}
             gflop = None if "flops_per_step" not in r else r["flops_per_step"] / 1e9
+            impl = r.get("conv_impl", "auto")
             lines.append(
-                f"| {r['routine']} | {r['compute_dtype']} | {r['num_envs']:,} x "
+                f"| {r['routine']}{'' if impl == 'auto' else f' ({impl} convs)'} | "
+                f"{r['compute_dtype']} | {r['num_envs']:,} x "
                 f"{r['rollout_len']} | {r['frames_per_s']:,.0f} | {u:.3f} | "
                 f"{r['rollout_s'] / u:.0%} | {r['sgd_s'] / u:.0%} | {r['sgd_grad_s'] / u:.0%} | "
                 f"{'-' if gflop is None else f'{gflop:.3f}'} | {f(r, 'rollout_tflops', '.1f')} | "
@@ -570,6 +573,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--devices", type=int, nargs="+", default=[1],
                    help="device counts of the training benchmark (fixed batch per device)")
     p.add_argument("--repeats", type=int, default=None)
+    p.add_argument("--conv-impls", nargs="+", default=["auto"], choices=sorted(CONV_IMPLS) +
+                   ["auto"], help="conv implementations the profile compares (same params)")
     p.add_argument("--encode-chunks", type=int, default=None, metavar="K",
                    help="pixel learners' losses encode frames in K rematerialised chunks "
                    "(default: the train preset's)")
@@ -680,18 +685,19 @@ def main(argv: list[str] | None = None) -> dict:
     def profile_section():
         preset = train_preset()
         task = world(args.train_image)
-        for routine in args.routines:
-            for dtype in args.dtypes:
-                row = {"routine": routine, "compute_dtype": dtype,
-                       **guarded(bench_profile, task, routine, preset,
-                                 args.train_envs or preset.num_envs, args.updates, args.repeats,
-                                 dtype)}
-                report["profile"].append(row)
-                shown = row.get("error") or (
-                    f"{row['frames_per_s']:,.0f} frames/s, rollout {row['rollout_s']:.3f}s + "
-                    f"sgd {row['sgd_s']:.3f}s per update")
-                print(f"profile {routine} {dtype}: {shown}", file=sys.stderr, flush=True)
-                save()
+        for routine, dtype, impl in itertools.product(args.routines, args.dtypes,
+                                                      args.conv_impls):
+            row = {"routine": routine, "compute_dtype": dtype, "conv_impl": impl,
+                   **guarded(bench_profile, task, routine, preset,
+                             args.train_envs or preset.num_envs, args.updates, args.repeats,
+                             dtype, impl)}
+            report["profile"].append(row)
+            shown = row.get("error") or (
+                f"{row['frames_per_s']:,.0f} frames/s, rollout {row['rollout_s']:.3f}s + "
+                f"sgd {row['sgd_s']:.3f}s per update")
+            print(f"profile {routine} {dtype} {impl} convs: {shown}", file=sys.stderr,
+                  flush=True)
+            save()
 
     def cost_section():
         preset = train_preset()

@@ -64,7 +64,8 @@ class NetConfig:
         hidden_size: GRU width (ignored when not recurrent).
         mlp_layers: widths of the mlp encoder's linear layers.
         recurrent: whether a GRU sits between encoder and heads.
-        conv_impl: "auto", "lax", "patches" or "hybrid" (see :class:`Conv2D`; same params).
+        conv_impl: "auto", "lax", "patches", "hybrid" or "s2d" (see :class:`Conv2D`; same
+            params).
         action_bias: initial bias of the actor's logits (one per action), i.e. the initial
             policy's log-prior over actions; ``None`` for zeros (a uniform initial policy).
         compute_dtype: "float32" or "bfloat16": the dtype the encoder's convs and linear layers
@@ -188,7 +189,26 @@ def _hybrid_bwd(stride, padding, residuals, g):
 
 _hybrid_conv.defvjp(_hybrid_fwd, _hybrid_bwd)
 
-CONV_IMPLS = {"lax": _lax_conv, "patches": _patch_conv, "hybrid": _hybrid_conv}
+
+def _space_to_depth_conv(x: jax.Array, w: jax.Array, stride: int, padding: str) -> jax.Array:
+    """A strided VALID conv whose kernel is a multiple of its stride ``s``, run as a stride-1
+    conv over ``s x s`` blocks folded into channels: the same sums, regrouped. A 3-channel
+    k8 s4 conv becomes a 48-channel k2 s1 one, a shape the GPU's conv kernels use far better
+    (few input channels leave tensor cores idle). Other convs run as ``lax``."""
+    k, s = w.shape[0], stride
+    if padding != "VALID" or s == 1 or k % s:
+        return _lax_conv(x, w, stride, padding)
+    n, h, wd, c = x.shape
+    # The rows and columns a VALID conv reads: (out - 1) * s + k, a multiple of s here.
+    hc, wc = ((h - k) // s + k // s) * s, ((wd - k) // s + k // s) * s
+    x = x[:, :hc, :wc].reshape(n, hc // s, s, wc // s, s, c)
+    x = x.transpose(0, 1, 3, 2, 4, 5).reshape(n, hc // s, wc // s, s * s * c)
+    w = w.reshape(k // s, s, k // s, s, c, -1).transpose(0, 2, 1, 3, 4, 5)
+    return _lax_conv(x, w.reshape(k // s, k // s, s * s * c, -1), 1, "VALID")
+
+
+CONV_IMPLS = {"lax": _lax_conv, "patches": _patch_conv, "hybrid": _hybrid_conv,
+              "s2d": _space_to_depth_conv}
 
 
 class Conv2D(nn.Module):
@@ -201,6 +221,9 @@ class Conv2D(nn.Module):
       convolution's gradient inside a ``while`` loop (every ``lax.scan`` of updates) 20-100x
       slower than outside one, while its forward conv is fine; the matmul-form gradient has no
       such cliff;
+    - ``"s2d"``: a strided VALID conv whose kernel is a multiple of its stride as a stride-1
+      ``lax`` conv over space-to-depth blocks (more channels, smaller kernel); others as
+      ``lax``;
     - ``"auto"``: ``"hybrid"`` when the default backend is the CPU, else ``"lax"``.
     """
 

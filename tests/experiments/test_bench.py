@@ -80,6 +80,23 @@ def test_profile_counts_what_the_cost_section_counts():
     assert prof["flops_per_step"] == pytest.approx(cost["flops_per_step"], rel=1e-6)
 
 
+def test_profile_compares_conv_forms_of_the_same_work(tmp_path):
+    # The space-to-depth form regroups the strided convs' sums: the same FLOPs, timed apart.
+    report = bench.main([
+        "--sections", "profile", "--world", "test", "--train-preset", "test",
+        "--train-envs", "4", "--repeats", "1", "--updates", "1", "--routines", "directpix",
+        "--dtypes", "float32", "--conv-impls", "lax", "s2d", "--out", str(tmp_path),
+        "--name", "forms",
+    ])
+    lax_row, s2d_row = report["profile"]
+    assert "error" not in lax_row and "error" not in s2d_row, report["profile"]
+    assert (lax_row["conv_impl"], s2d_row["conv_impl"]) == ("lax", "s2d")
+    assert s2d_row["flops_per_step"] == pytest.approx(lax_row["flops_per_step"], rel=1e-6)
+    md = (tmp_path / "forms.md").read_text()
+    assert "| directpix (lax convs) | float32 |" in md
+    assert "| directpix (s2d convs) | float32 |" in md
+
+
 def test_xla_cost_counts_a_conv_exactly():
     x, w = jnp.zeros((8, 32, 32, 3)), jnp.zeros((3, 3, 3, 16))
     conv = jax.jit(lambda x, w: jax.lax.conv_general_dilated(

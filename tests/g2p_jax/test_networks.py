@@ -60,7 +60,7 @@ def test_patch_convolution_equals_lax_convolution(padding, kernel, stride, size)
     lax_conv = Conv2D(7, kernel, stride, padding, impl="lax")
     params = lax_conv.init(jax.random.PRNGKey(1), x)
     want = lax_conv.apply(params, x)
-    for impl in ("patches", "hybrid"):
+    for impl in ("patches", "hybrid", "s2d"):
         conv = Conv2D(7, kernel, stride, padding, impl=impl)
         np.testing.assert_allclose(conv.apply(params, x), want, rtol=1e-4, atol=1e-4)
     # The hybrid's hand-made gradient equals lax's.
@@ -73,6 +73,25 @@ def test_patch_convolution_equals_lax_convolution(padding, kernel, stride, size)
         return lambda x: (Conv2D(7, kernel, stride, padding, impl=impl).apply(params, x) ** 2).sum()
     chex.assert_trees_all_close(jax.grad(loss_x("hybrid"))(x), jax.grad(loss_x("lax"))(x),
                                 rtol=1e-3, atol=1e-3)
+    chex.assert_trees_all_close(jax.grad(loss("s2d"))(params), g_lax, rtol=1e-3, atol=1e-3)
+    chex.assert_trees_all_close(jax.grad(loss_x("s2d"))(x), jax.grad(loss_x("lax"))(x),
+                                rtol=1e-3, atol=1e-3)
+
+
+@pytest.mark.parametrize("kernel, stride, size", [(8, 4, 256), (8, 4, 37), (4, 2, 63),
+                                                  (4, 2, 30)])
+def test_space_to_depth_conv_folds_blocks_into_channels(kernel, stride, size):
+    """Where the kernel is a multiple of the stride, the s2d form runs one stride-1 conv with
+    stride**2 times the channels and kernel/stride taps (the HLO shows it), and the result is
+    lax's to float32 rounding, also for sizes the stride does not divide."""
+    x = jax.random.uniform(jax.random.PRNGKey(0), (2, size, size, 3))
+    lax_conv = Conv2D(5, kernel, stride, impl="lax")
+    params = lax_conv.init(jax.random.PRNGKey(1), x)
+    got = Conv2D(5, kernel, stride, impl="s2d").apply(params, x)
+    np.testing.assert_allclose(got, lax_conv.apply(params, x), rtol=1e-4, atol=1e-4)
+    hlo = jax.jit(Conv2D(5, kernel, stride, impl="s2d").apply).lower(params, x).as_text()
+    taps = kernel // stride
+    assert f"tensor<{taps}x{taps}x{stride * stride * 3}x5xf32>" in hlo
 
 
 def test_bfloat16_compute_shares_params_and_stays_close_to_float32():

@@ -217,11 +217,12 @@ def train_setup(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: 
 
 
 def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
-                updates: int, repeats: int, devices: int = 1) -> dict:
+                updates: int, repeats: int, devices: int = 1, compute_dtype: str = "float32",
+                conv_impl: str = "auto") -> dict:
     """Environment frames/s of ``updates`` training updates of ``routine`` (one jitted chunk)
     with ``num_envs`` environments split over ``devices`` local devices."""
     cfg, trainer, state, params, teacher_params = train_setup(
-        task, routine, preset, num_envs, updates, devices)
+        task, routine, preset, num_envs, updates, devices, compute_dtype, conv_impl)
     res = time_call(trainer.chunk(0), (state, params, teacher_params), repeats)
     res["frames_per_s"] = cfg.updates_per_chunk * cfg.steps_per_update / res["median_s"]
     res["num_envs"] = cfg.num_envs
@@ -350,6 +351,8 @@ def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs
     return out
 
 
+DTYPES = ["float32", "bfloat16"]
+
 # Rates the cost section turns into the FLOP/s they would need: issue 3's targets.
 TARGET_RATES = {"1M": 1_000_000, "200k": 200_000, "50M in 10 min": 50_000_000 / 600}
 
@@ -428,6 +431,15 @@ def brief(row: dict) -> str:
 
 
 # ------------------------------------------------------------------------------------------------
+def form(row: dict, dtype: bool = True) -> str:
+    """A row's routine, with its compute dtype and conv form where not the defaults."""
+    notes = [row["compute_dtype"]] if dtype and row.get("compute_dtype", "float32") != "float32" \
+        else []
+    if row.get("conv_impl", "auto") != "auto":
+        notes.append(f"{row['conv_impl']} convs")
+    return row["routine"] + (f" ({', '.join(notes)})" if notes else "")
+
+
 def markdown(report: dict) -> str:
     def mb(x):
         return "-" if x is None else f"{x / 2**20:,.0f}"
@@ -473,7 +485,7 @@ def markdown(report: dict) -> str:
                              f"failed: {r['error'][:80]} | | | | |")
                 continue
             eff = r.get("scaling_efficiency")
-            lines.append(f"| {r['routine']} | {r['view']} | {r['image_size']} | {r['devices']} | "
+            lines.append(f"| {form(r)} | {r['view']} | {r['image_size']} | {r['devices']} | "
                          f"{r['num_envs']:,} x {r['rollout_len']} | {r['frames_per_s']:,.0f} | "
                          f"{'-' if eff is None else f'{eff:.2f}'} | "
                          f"{r['compile_s']:.1f} | {mb(r['compiled_bytes'])} | "
@@ -506,10 +518,8 @@ def markdown(report: dict) -> str:
                 legacy = True
                 r = {k: v for k, v in r.items() if "flops" not in k and "tb_per_s" not in k}
             gflop = None if "flops_per_step" not in r else r["flops_per_step"] / 1e9
-            impl = r.get("conv_impl", "auto")
             lines.append(
-                f"| {r['routine']}{'' if impl == 'auto' else f' ({impl} convs)'} | "
-                f"{r['compute_dtype']} | {r['num_envs']:,} x "
+                f"| {form(r, dtype=False)} | {r['compute_dtype']} | {r['num_envs']:,} x "
                 f"{r['rollout_len']} | {r['frames_per_s']:,.0f} | {u:.3f} | "
                 f"{r['rollout_s'] / u:.0%} | {r['sgd_s'] / u:.0%} | {r['sgd_grad_s'] / u:.0%} | "
                 f"{'-' if gflop is None else f'{gflop:.3f}'} | {f(r, 'rollout_tflops', '.1f')} | "
@@ -568,8 +578,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--train-image", type=int, default=64, help="camera size when training")
     p.add_argument("--updates", type=int, default=None, help="updates per timed train call")
     p.add_argument("--routines", nargs="+", default=["expert", "directpix", "gridtopix"])
-    p.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"],
-                   choices=["float32", "bfloat16"], help="compute dtypes the profile compares")
+    p.add_argument("--dtypes", nargs="+", default=None, choices=["float32", "bfloat16"],
+                   help="compute dtypes the profile and cost sections compare (default: both) "
+                   "and the train section runs (default: float32)")
     p.add_argument("--devices", type=int, nargs="+", default=[1],
                    help="device counts of the training benchmark (fixed batch per device)")
     p.add_argument("--repeats", type=int, default=None)
@@ -655,21 +666,24 @@ def main(argv: list[str] | None = None) -> dict:
         preset = train_preset()
         per_device = args.train_envs or preset.num_envs
         task = world(args.train_image)
-        for routine in args.routines:
-            for k in args.devices:
-                # Weak scaling: a fixed batch per device.
-                res = guarded(bench_train, task, routine, preset, per_device * k, args.updates,
-                              args.repeats, k)
-                res.update(routine=routine, devices=k, image_size=task.cfg.image_size,
-                           peak_bytes=peak_bytes())
-                one = next((r for r in report["train"] if r["routine"] == routine
-                            and r["devices"] == 1 and "error" not in r), None)
-                if one is not None and "error" not in res:
-                    res["scaling_efficiency"] = res["frames_per_s"] / (k * one["frames_per_s"])
-                report["train"].append(res)
-                print(f"train {routine} on {k} device(s): {brief(res)}", file=sys.stderr,
-                      flush=True)
-                save()
+        # float32 unless --dtypes is given: the profile is where dtypes are compared.
+        dtypes = args.dtypes or ["float32"]
+        for routine, dtype, impl, k in itertools.product(args.routines, dtypes,
+                                                         args.conv_impls, args.devices):
+            # Weak scaling: a fixed batch per device.
+            res = guarded(bench_train, task, routine, preset, per_device * k, args.updates,
+                          args.repeats, k, dtype, impl)
+            res.update(routine=routine, devices=k, image_size=task.cfg.image_size,
+                       compute_dtype=dtype, conv_impl=impl, peak_bytes=peak_bytes())
+            one = next((r for r in report["train"] if r["routine"] == routine
+                        and r["devices"] == 1 and r.get("compute_dtype", "float32") == dtype
+                        and r.get("conv_impl", "auto") == impl and "error" not in r), None)
+            if one is not None and "error" not in res:
+                res["scaling_efficiency"] = res["frames_per_s"] / (k * one["frames_per_s"])
+            report["train"].append(res)
+            print(f"train {routine} {dtype} {impl} convs on {k} device(s): {brief(res)}",
+                  file=sys.stderr, flush=True)
+            save()
 
     def mpe_section():
         for predators in (3, 6):
@@ -685,7 +699,7 @@ def main(argv: list[str] | None = None) -> dict:
     def profile_section():
         preset = train_preset()
         task = world(args.train_image)
-        for routine, dtype, impl in itertools.product(args.routines, args.dtypes,
+        for routine, dtype, impl in itertools.product(args.routines, args.dtypes or DTYPES,
                                                       args.conv_impls):
             row = {"routine": routine, "compute_dtype": dtype, "conv_impl": impl,
                    **guarded(bench_profile, task, routine, preset,
@@ -705,7 +719,7 @@ def main(argv: list[str] | None = None) -> dict:
             # The expert's grid view has no camera: one image size is enough.
             sizes = args.image_sizes[:1] if routine == "expert" else args.image_sizes
             for size in sizes:
-                for dtype in args.dtypes:
+                for dtype in args.dtypes or DTYPES:
                     row = {"routine": routine, "compute_dtype": dtype,
                            **guarded(bench_cost, world(size), routine, preset,
                                      args.train_envs or preset.num_envs, dtype,

@@ -97,6 +97,18 @@ def test_profile_compares_conv_forms_of_the_same_work(tmp_path):
     assert "| directpix (s2d convs) | float32 |" in md
 
 
+def test_train_section_runs_the_dtype_and_conv_form_asked_for(tmp_path):
+    report = bench.main([
+        "--sections", "train", "--world", "test", "--train-preset", "test", "--train-envs", "4",
+        "--repeats", "1", "--updates", "1", "--routines", "directpix", "--dtypes", "bfloat16",
+        "--conv-impls", "s2d", "--out", str(tmp_path), "--name", "train",
+    ])
+    (row,) = report["train"]
+    assert "error" not in row, row
+    assert (row["compute_dtype"], row["conv_impl"]) == ("bfloat16", "s2d")
+    assert "| directpix (bfloat16, s2d convs) | pixels |" in (tmp_path / "train.md").read_text()
+
+
 def test_xla_cost_counts_a_conv_exactly():
     x, w = jnp.zeros((8, 32, 32, 3)), jnp.zeros((3, 3, 3, 16))
     conv = jax.jit(lambda x, w: jax.lax.conv_general_dilated(

@@ -6,10 +6,15 @@ A run directory's ``checkpoints/<step>/`` holds three items:
   run resumes exactly;
 - ``policy``: the learner's params alone, so a policy loads without knowing the train state;
 - ``config``: JSON with the run's config (network config, view, routine, ...) and progress.
+
+:func:`export_policy` copies one checkpoint's ``policy`` and ``config`` alone (a third of the
+size with Adam's two moments left behind), which is all a teacher or an evaluation needs:
+``python -m g2p_jax.checkpoint RUN_DIR OUT_DIR``.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
 from typing import Any
@@ -40,6 +45,33 @@ def save(directory: str, step: int, state: Any, params: Any, config: dict) -> No
             ),
         )
         manager.wait_until_finished()
+
+
+def _checkpoints_dir(path: str) -> str:
+    """A run directory's ``checkpoints/`` folder, or ``path`` itself when it is one."""
+    inner = os.path.join(path, "checkpoints")
+    return inner if os.path.isdir(inner) else path
+
+
+def export_policy(path: str, out: str, step: int | None = None) -> int:
+    """Write checkpoint ``step`` (default: the latest) of the run at ``path`` (a run directory
+    or its ``checkpoints/``) to ``out/checkpoints/<step>/`` with its ``policy`` and ``config``
+    items only, so :func:`load_policy` (and a routine's ``--teacher``) reads ``out`` as it
+    reads the run. A run cannot resume from it: the train state is left out. Returns the step.
+    """
+    directory = _checkpoints_dir(path)
+    with _manager(directory) as manager:
+        step = manager.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint under {directory}")
+        restored = manager.restore(step, args=ocp.args.Composite(
+            policy=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
+    with _manager(os.path.join(out, "checkpoints"), max_to_keep=None) as manager:
+        manager.save(step, args=ocp.args.Composite(
+            policy=ocp.args.StandardSave(restored["policy"]),
+            config=ocp.args.JsonSave(restored["config"])))
+        manager.wait_until_finished()
+    return step
 
 
 def latest_step(directory: str) -> int | None:
@@ -94,9 +126,7 @@ class Policy:
 def load_policy(path: str, step: int | None = None) -> Policy:
     """Load the learner of a run directory (or of its ``checkpoints/`` folder) as a frozen
     :class:`Policy`; the latest checkpoint unless ``step`` is given."""
-    directory = path
-    if os.path.isdir(os.path.join(path, "checkpoints")):
-        directory = os.path.join(path, "checkpoints")
+    directory = _checkpoints_dir(path)
     with _manager(directory) as manager:
         step = manager.latest_step() if step is None else step
         if step is None:
@@ -111,3 +141,18 @@ def load_policy(path: str, step: int | None = None) -> Policy:
     params = jax.tree.map(np.asarray, restored["policy"])
     net = NetConfig.from_dict(config["net"])
     return Policy(net=net, params=params, view=config["view"], config=config)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description="Copy a run's policy and config (no train state) "
+                                "to a small checkpoint that loads as a teacher or policy.")
+    p.add_argument("run", help="run directory or its checkpoints/ folder")
+    p.add_argument("out", help="directory to write (out/checkpoints/<step>/)")
+    p.add_argument("--step", type=int, default=None, help="checkpoint step (default: latest)")
+    args = p.parse_args(argv)
+    step = export_policy(args.run, args.out, args.step)
+    print(f"exported step {step} of {args.run} to {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,4 +1,5 @@
 import json
+import os
 
 import chex
 import jax
@@ -94,6 +95,33 @@ def test_a_run_saved_before_a_config_field_existed_resumes(tmp_path):
     del stored["train"]["net"]["compute_dtype"]
     meta.write_text(json.dumps(stored))
     assert run(cfg, env, env.default_params, split, progress=False) == full
+
+
+def _tree_bytes(directory):
+    return sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(directory)
+               for f in fs)
+
+
+def test_exported_policy_loads_as_the_run_does_without_its_train_state(tmp_path):
+    env = wrap_for_training(Toy(), REWARD)
+    cfg = _config(total_steps=16 * 8 * 4, num_chunks=4)
+    run_dir, out = str(tmp_path / "run"), str(tmp_path / "exported")
+    run(cfg, env, env.default_params, run_dir, progress=False)
+    checkpoint.main([run_dir, out])
+    a, b = checkpoint.load_policy(run_dir), checkpoint.load_policy(out)
+    chex.assert_trees_all_equal(a.params, b.params)
+    assert (a.net, a.view, a.config) == (b.net, b.view, b.config)
+    assert checkpoint.latest_step(f"{out}/checkpoints") == checkpoint.latest_step(
+        f"{run_dir}/checkpoints") == 4
+    assert os.listdir(f"{out}/checkpoints") == ["4"]
+    assert "state" not in os.listdir(f"{out}/checkpoints/4")
+    # The train state (params, Adam's moments, env states) is most of a checkpoint.
+    assert _tree_bytes(out) < _tree_bytes(f"{run_dir}/checkpoints/4") / 2
+    # An earlier step by name (the run keeps its last two), and a clear error where there is
+    # nothing to export.
+    assert checkpoint.export_policy(run_dir, str(tmp_path / "three"), step=3) == 3
+    with pytest.raises(FileNotFoundError):
+        checkpoint.export_policy(str(tmp_path / "empty"), str(tmp_path / "x"))
 
 
 def test_load_policy_without_checkpoint_is_a_clear_error(tmp_path):

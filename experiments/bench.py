@@ -584,8 +584,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--devices", type=int, nargs="+", default=[1],
                    help="device counts of the training benchmark (fixed batch per device)")
     p.add_argument("--repeats", type=int, default=None)
-    p.add_argument("--conv-impls", nargs="+", default=["auto"], choices=sorted(CONV_IMPLS) +
-                   ["auto"], help="conv implementations the profile compares (same params)")
+    p.add_argument("--conv-impls", nargs="+", default=["auto"],
+                   choices=sorted(CONV_IMPLS) + ["auto"],
+                   help="conv implementations the train and profile sections compare "
+                   "(same params)")
     p.add_argument("--encode-chunks", type=int, default=None, metavar="K",
                    help="pixel learners' losses encode frames in K rematerialised chunks "
                    "(default: the train preset's)")

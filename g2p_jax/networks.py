@@ -193,8 +193,8 @@ _hybrid_conv.defvjp(_hybrid_fwd, _hybrid_bwd)
 def _space_to_depth_conv(x: jax.Array, w: jax.Array, stride: int, padding: str) -> jax.Array:
     """A strided VALID conv whose kernel is a multiple of its stride ``s``, run as a stride-1
     conv over ``s x s`` blocks folded into channels: the same sums, regrouped. A 3-channel
-    k8 s4 conv becomes a 48-channel k2 s1 one, a shape the GPU's conv kernels use far better
-    (few input channels leave tensor cores idle). Other convs run as ``lax``."""
+    k8 s4 conv becomes a 48-channel k2 s1 one; why try it: 3 input channels leave a GPU's
+    tensor cores mostly idle (the speed-up is not yet measured). Other convs run as ``lax``."""
     k, s = w.shape[0], stride
     if padding != "VALID" or s == 1 or k % s:
         return _lax_conv(x, w, stride, padding)

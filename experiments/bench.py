@@ -358,11 +358,12 @@ TARGET_RATES = {"1M": 1_000_000, "200k": 200_000, "50M in 10 min": 50_000_000 / 
 
 
 def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
-               compute_dtype: str = "float32", memory: bool = False) -> dict:
+               compute_dtype: str = "float32", memory: bool = False,
+               conv_impl: str = "lax") -> dict:
     """FLOPs and bytes per env step of ``routine``'s training, from XLA's cost analysis,
-    without running anything: the pieces of one update are lowered (convs as
-    ``lax.conv_general_dilated``, the form a GPU runs) on abstract arguments and their counts
-    scaled by how often an update runs them (the policy forward and the teacher action
+    without running anything: the pieces of one update are lowered (convs in ``conv_impl``,
+    by default ``lax.conv_general_dilated``, the form a GPU runs) on abstract arguments and
+    their counts scaled by how often an update runs them (the policy forward and the teacher action
     ``rollout_len`` times, the minibatch gradient ``epochs x minibatches`` times).
 
     The counts cover the networks, the teacher's view and the losses, not the env step and the
@@ -380,14 +381,14 @@ def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: i
     """
     cfg, trainer, state, env_params, teacher_params = train_setup(
         task, routine, dataclasses.replace(preset, encode_chunks=1), num_envs, 1, 1,
-        compute_dtype, conv_impl="lax")
+        compute_dtype, conv_impl)
     extra = {"encode_chunks": pn.net_config(cfg.view, preset).encode_chunks}
     if memory:
         t = time.perf_counter()
         setup = (trainer, state, env_params, teacher_params)
         if extra["encode_chunks"] != 1:
             setup = train_setup(task, routine, preset, num_envs, 1, 1, compute_dtype,
-                                conv_impl="lax")[1:]
+                                conv_impl)[1:]
         chunk = setup[0].chunk(0).lower(*setup[1:]).compile()
         extra.update(chunk_compiled_bytes=compiled_bytes(chunk),
                      chunk_compile_s=time.perf_counter() - t)

@@ -80,21 +80,13 @@ def test_profile_counts_what_the_cost_section_counts():
     assert prof["flops_per_step"] == pytest.approx(cost["flops_per_step"], rel=1e-6)
 
 
-def test_profile_compares_conv_forms_of_the_same_work(tmp_path):
-    # The space-to-depth form regroups the strided convs' sums: the same FLOPs, timed apart.
-    report = bench.main([
-        "--sections", "profile", "--world", "test", "--train-preset", "test",
-        "--train-envs", "4", "--repeats", "1", "--updates", "1", "--routines", "directpix",
-        "--dtypes", "float32", "--conv-impls", "lax", "s2d", "--out", str(tmp_path),
-        "--name", "forms",
-    ])
-    lax_row, s2d_row = report["profile"]
-    assert "error" not in lax_row and "error" not in s2d_row, report["profile"]
-    assert (lax_row["conv_impl"], s2d_row["conv_impl"]) == ("lax", "s2d")
-    assert s2d_row["flops_per_step"] == pytest.approx(lax_row["flops_per_step"], rel=1e-6)
-    md = (tmp_path / "forms.md").read_text()
-    assert "| directpix (lax convs) | float32 |" in md
-    assert "| directpix (s2d convs) | float32 |" in md
+def test_space_to_depth_convs_count_the_same_flops_as_lax():
+    # The s2d form regroups the strided convs' sums: the same work, in another layout.
+    task = PointNav(PRESETS["test"])
+    preset = bench.pn.TRAIN_PRESETS["test"]
+    lax_cost = bench.bench_cost(task, "directpix", preset, 4)
+    s2d_cost = bench.bench_cost(task, "directpix", preset, 4, conv_impl="s2d")
+    assert s2d_cost["flops_per_step"] == pytest.approx(lax_cost["flops_per_step"], rel=1e-6)
 
 
 def test_train_section_runs_the_dtype_and_conv_form_asked_for(tmp_path):

@@ -7,8 +7,9 @@ A run directory's ``checkpoints/<step>/`` holds three items:
 - ``policy``: the learner's params alone, so a policy loads without knowing the train state;
 - ``config``: JSON with the run's config (network config, view, routine, ...) and progress.
 
-:func:`export_policy` copies one checkpoint's ``policy`` and ``config`` alone (a third of the
-size with Adam's two moments left behind), which is all a teacher or an evaluation needs:
+:func:`export_policy` copies one checkpoint's ``policy`` and ``config`` alone (the train
+state, with its own copy of the params, Adam's two moments and the env states, is left behind:
+about a quarter of the size), which is all a teacher or an evaluation needs:
 ``python -m g2p_jax.checkpoint RUN_DIR OUT_DIR``.
 """
 

@@ -194,7 +194,9 @@ def _space_to_depth_conv(x: jax.Array, w: jax.Array, stride: int, padding: str) 
     """A strided VALID conv whose kernel is a multiple of its stride ``s``, run as a stride-1
     conv over ``s x s`` blocks folded into channels: the same sums, regrouped. A 3-channel
     k8 s4 conv becomes a 48-channel k2 s1 one; why try it: 3 input channels leave a GPU's
-    tensor cores mostly idle (the speed-up is not yet measured). Other convs run as ``lax``."""
+    tensor cores mostly idle. On one H100 it doubled GridToPix's training rate at 256x256 in
+    bfloat16 (72.9k against 37.4k frames/s, ``results/bench/*-train-pix256.md``). Other convs
+    run as ``lax``."""
     k, s = w.shape[0], stride
     if padding != "VALID" or s == 1 or k % s:
         return _lax_conv(x, w, stride, padding)
@@ -215,7 +217,7 @@ class Conv2D(nn.Module):
     """A 2-D convolution (params ``kernel`` f32[k, k, C, F], ``bias`` f32[F]) with
     interchangeable implementations over the same params, so a checkpoint moves between them:
 
-    - ``"lax"``: ``lax.conv_general_dilated`` forward and backward (best on GPU);
+    - ``"lax"``: ``lax.conv_general_dilated`` forward and backward;
     - ``"patches"``: strided slices + one matmul;
     - ``"hybrid"``: ``lax`` forward, the patch form's gradient. XLA's CPU backend runs a
       convolution's gradient inside a ``while`` loop (every ``lax.scan`` of updates) 20-100x
@@ -223,8 +225,8 @@ class Conv2D(nn.Module):
       such cliff;
     - ``"s2d"``: a strided VALID conv whose kernel is a multiple of its stride as a stride-1
       ``lax`` conv over space-to-depth blocks (more channels, smaller kernel); others as
-      ``lax``;
-    - ``"auto"``: ``"hybrid"`` when the default backend is the CPU, else ``"lax"``.
+      ``lax``. Twice ``lax``'s speed for SimpleCNN at 256x256 on an H100 (bfloat16);
+    - ``"auto"``: ``"hybrid"`` when the default backend is the CPU, else ``"s2d"``.
     """
 
     features: int
@@ -243,7 +245,8 @@ class Conv2D(nn.Module):
         b = self.param("bias", nn.initializers.zeros, (self.features,))
         impl = self.impl
         if impl == "auto":
-            impl = "hybrid" if jax.default_backend() == "cpu" else "lax"
+            # s2d on accelerators: measured 1.95x over lax on an H100 (see the docstring).
+            impl = "hybrid" if jax.default_backend() == "cpu" else "s2d"
         if impl not in CONV_IMPLS:
             raise ValueError(f"unknown conv impl {impl!r}; choose from {sorted(CONV_IMPLS)}")
         x, w, b = (a.astype(self.dtype) for a in (x, w, b))

@@ -94,6 +94,19 @@ def test_space_to_depth_conv_folds_blocks_into_channels(kernel, stride, size):
     assert f"tensor<{taps}x{taps}x{stride * stride * 3}x5xf32>" in hlo
 
 
+@pytest.mark.parametrize("backend, kernel_shape", [("cpu", "8x8x3x5"), ("gpu", "2x2x48x5")])
+def test_auto_conv_is_hybrid_on_cpu_and_s2d_elsewhere(monkeypatch, backend, kernel_shape):
+    """``auto`` picks by backend: the CPU's hybrid keeps the 8x8x3 kernel; elsewhere the s2d
+    form, which doubled GridToPix's rate at 256x256 on an H100, folds it to 2x2x48."""
+    x = jax.random.uniform(jax.random.PRNGKey(0), (2, 64, 64, 3))
+    params = Conv2D(5, 8, 4, impl="lax").init(jax.random.PRNGKey(1), x)
+    monkeypatch.setattr(jax, "default_backend", lambda: backend)
+    hlo = jax.jit(Conv2D(5, 8, 4).apply).lower(params, x).as_text()
+    assert f"tensor<{kernel_shape}xf32>" in hlo
+    if backend == "cpu":  # no folded kernel there
+        assert "tensor<2x2x48x5xf32>" not in hlo
+
+
 def test_bfloat16_compute_shares_params_and_stays_close_to_float32():
     """The same params run in bfloat16: the params tree is identical (float32), the features
     and heads come out float32, and the outputs differ from float32 only by bf16 rounding."""

@@ -54,12 +54,9 @@ def _checkpoints_dir(path: str) -> str:
     return inner if os.path.isdir(inner) else path
 
 
-def export_policy(path: str, out: str, step: int | None = None) -> int:
-    """Write checkpoint ``step`` (default: the latest) of the run at ``path`` (a run directory
-    or its ``checkpoints/``) to ``out/checkpoints/<step>/`` with its ``policy`` and ``config``
-    items only, so :func:`load_policy` (and a routine's ``--teacher``) reads ``out`` as it
-    reads the run. A run cannot resume from it: the train state is left out. Returns the step.
-    """
+def _restore_policy(path: str, step: int | None) -> tuple[int, dict]:
+    """``(step, {"policy": params, "config": dict})`` of checkpoint ``step`` (default: the
+    latest) of a run directory or its ``checkpoints/``; the train state is not read."""
     directory = _checkpoints_dir(path)
     with _manager(directory) as manager:
         step = manager.latest_step() if step is None else step
@@ -67,6 +64,16 @@ def export_policy(path: str, out: str, step: int | None = None) -> int:
             raise FileNotFoundError(f"no checkpoint under {directory}")
         restored = manager.restore(step, args=ocp.args.Composite(
             policy=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
+    return step, restored
+
+
+def export_policy(path: str, out: str, step: int | None = None) -> int:
+    """Write checkpoint ``step`` (default: the latest) of the run at ``path`` (a run directory
+    or its ``checkpoints/``) to ``out/checkpoints/<step>/`` with its ``policy`` and ``config``
+    items only, so :func:`load_policy` (and a routine's ``--teacher``) reads ``out`` as it
+    reads the run. A run cannot resume from it: the train state is left out. Returns the step.
+    """
+    step, restored = _restore_policy(path, step)
     with _manager(os.path.join(out, "checkpoints"), max_to_keep=None) as manager:
         manager.save(step, args=ocp.args.Composite(
             policy=ocp.args.StandardSave(restored["policy"]),
@@ -127,17 +134,7 @@ class Policy:
 def load_policy(path: str, step: int | None = None) -> Policy:
     """Load the learner of a run directory (or of its ``checkpoints/`` folder) as a frozen
     :class:`Policy`; the latest checkpoint unless ``step`` is given."""
-    directory = _checkpoints_dir(path)
-    with _manager(directory) as manager:
-        step = manager.latest_step() if step is None else step
-        if step is None:
-            raise FileNotFoundError(f"no checkpoint under {directory}")
-        restored = manager.restore(
-            step,
-            args=ocp.args.Composite(
-                policy=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()
-            ),
-        )
+    _, restored = _restore_policy(path, step)
     config = restored["config"]
     params = jax.tree.map(np.asarray, restored["policy"])
     net = NetConfig.from_dict(config["net"])

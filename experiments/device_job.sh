@@ -16,7 +16,7 @@
 #         and used as the teacher when this machine has no expert run of its own).
 # Brings back: $OUT/res.tgz (runs/res: summaries, metrics, plots; runs/bench), $OUT/log.txt, and
 # $OUT/expert-REWARD-policy.tgz for each finished expert (a policy export, no train state), and
-# for a stopped run of at most PACK_MAX_MB (48) MB, $OUT/pack-REWARD-ROUTINE.tar.partNN (15 MiB
+# for a stopped run of at most PACK_MAX_MB (44) MiB, $OUT/pack-REWARD-ROUTINE.tgz.partNN (15 MiB
 # parts), which a fresh machine unpacks from CARRY and resumes.
 set -u
 LIMIT=${LIMIT:-570}
@@ -53,33 +53,35 @@ for f in "$CARRY"/expert-*-policy.tgz; do
   [ -d "runs/export/$reward" ] || { mkdir -p "runs/export/$reward" && \
     tar -xzf "$f" -C "runs/export/$reward" && say "unpacked $f"; }
 done
-for f in "$CARRY"/pack-*.tar.part00; do
+for f in "$CARRY"/pack-*.tgz.part00; do
   [ -e "$f" ] || continue
-  name=$(basename "$f" .tar.part00)  # pack-REWARD-ROUTINE
+  name=$(basename "$f" .tgz.part00)  # pack-REWARD-ROUTINE
   IFS=- read -r _ reward routine <<<"$name"
   dest=runs/pointnav/$PRESET/$reward
   [ -d "$dest/$routine" ] && continue
-  mkdir -p "$dest" && cat "${f%00}"?? | tar -xf - -C "$dest" && say "unpacked $name into $dest"
+  mkdir -p "$dest" && cat "${f%00}"?? | tar -xzf - -C "$dest" && say "unpacked $name into $dest"
 done
 
 FINISHED=()  # rewards whose expert this command finished
 UNFINISHED=""  # run directory of the step this command stopped
 finish() {
   set +e
-  if [ -n "$UNFINISHED" ] && [ -d "$UNFINISHED/checkpoints" ]; then
+  if [ -n "$UNFINISHED" ] && [ -d "$UNFINISHED/checkpoints" ] \
+      && [ "$(du -sm "$UNFINISHED/checkpoints" | cut -f1)" -le 200 ]; then
     # Pack the stopped run (its latest checkpoint) so a fresh machine can resume it; only
-    # runs small enough to come back and be carried in again (an expert: about 50 MB).
+    # runs small enough to come back and be carried in again (an expert, not a pixel run).
     name=pack-$(basename "$(dirname "$UNFINISHED")")-$(basename "$UNFINISHED")
     last=$(ls "$UNFINISHED/checkpoints" | grep -E '^[0-9]+$' | sort -n | tail -n 1)
-    size=$(du -sm "$UNFINISHED/checkpoints/$last" | cut -f1)
-    if [ "$size" -le "${PACK_MAX_MB:-48}" ]; then
-      (cd "$(dirname "$UNFINISHED")" && r=$(basename "$UNFINISHED") && \
-        { find "$r" -path "$r/checkpoints" -prune -o -type f -print; echo "$r/checkpoints/$last"; } \
-        | tar -cf - -T -) \
-        | split -b 15M -d - "$OUT/$name.tar.part"
-      say "packed $UNFINISHED at checkpoint $last ($size MB) as $OUT/$name.tar.part*"
+    (cd "$(dirname "$UNFINISHED")" && r=$(basename "$UNFINISHED") && \
+      { find "$r" -path "$r/checkpoints" -prune -o -type f -print; echo "$r/checkpoints/$last"; } \
+      | tar -czf - -T -) >runs/pack.tgz
+    size=$(( $(stat -c %s runs/pack.tgz) / 1048576 ))
+    # The carried-in tree is at most 64 MiB: the checkout (~11) and wheels (~7) leave ~44.
+    if [ "$size" -le "${PACK_MAX_MB:-44}" ]; then
+      split -b 15M -d runs/pack.tgz "$OUT/$name.tgz.part"
+      say "packed $UNFINISHED at checkpoint $last ($size MiB) as $OUT/$name.tgz.part*"
     else
-      say "not packing $UNFINISHED: $size MB is too large to carry"
+      say "not packing $UNFINISHED: $size MiB is too large to carry"
     fi
   fi
   for reward in "${FINISHED[@]}"; do

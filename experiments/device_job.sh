@@ -8,7 +8,8 @@
 #   LIMIT=570 bash experiments/device_job.sh bench:directpix:256
 #
 # Steps:  ROUTINE:REWARD          experiments/pointnav.py --preset $PRESET --routine ROUTINE
-#         bench:ROUTINE:IMAGE     experiments/bench.py's train section at that camera size
+#         bench:ROUTINE:IMAGE[:IMPL,...]  experiments/bench.py's train section at that camera
+#                                 size, with those conv forms (default auto)
 # Env:    LIMIT (seconds of the whole command, default 570), PRESET (paper), DTYPE (bfloat16),
 #         OUT (where files to bring back go, default runs/out), WHEELS (folder of wheels to
 #         install into /tmp/site first; unset: none), CARRY (folder of files carried in,
@@ -97,13 +98,14 @@ finish() {
 trap finish EXIT
 
 for step in "$@"; do
-  IFS=: read -r a b c <<<"$step"
+  IFS=: read -r a b c d <<<"$step"
   if [ "$(left)" -lt 60 ]; then say "no time left for $step"; break; fi
   if [ "$a" = bench ]; then
-    say "bench $b at ${c}x$c"
+    impls=${d:-auto}
+    say "bench $b at ${c}x$c, convs ${impls//,/ }"
     timeout "$(left)" python3 experiments/bench.py --sections train --routines "$b" \
       --train-image "$c" --updates 1 --repeats 2 --dtypes "$DTYPE" --out runs/bench \
-      --name "gpu-train-$b-pix$c" 2>&1 | tee -a "$LOG"
+      --conv-impls ${impls//,/ } --name "gpu-train-$b-pix$c-${impls//,/-}" 2>&1 | tee -a "$LOG"
     continue
   fi
   routine=$a reward=$b

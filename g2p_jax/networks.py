@@ -64,7 +64,7 @@ class NetConfig:
         hidden_size: GRU width (ignored when not recurrent).
         mlp_layers: widths of the mlp encoder's linear layers.
         recurrent: whether a GRU sits between encoder and heads.
-        conv_impl: "auto", "lax", "patches", "hybrid" or "s2d" (see :class:`Conv2D`; same
+        conv_impl: "auto", "lax", "patches", "hybrid", "s2d" or "s2d_pad" (see :class:`Conv2D`; same
             params).
         action_bias: initial bias of the actor's logits (one per action), i.e. the initial
             policy's log-prior over actions; ``None`` for zeros (a uniform initial policy).
@@ -209,8 +209,27 @@ def _space_to_depth_conv(x: jax.Array, w: jax.Array, stride: int, padding: str) 
     return _lax_conv(x, w.reshape(k // s, k // s, s * s * c, -1), 1, "VALID")
 
 
+def _padded_space_to_depth_conv(x: jax.Array, w: jax.Array, stride: int, padding: str
+                                ) -> jax.Array:
+    """Any strided conv as ``s2d``: SAME becomes explicit zero padding, and a kernel that is
+    not a multiple of the stride gets zero taps (and the input zero rows) appended up to the
+    next multiple, which adds products of zeros but no new terms. The grid expert's k3 s2 SAME
+    convs become k4 s2 VALID ones (16/9 the multiplies) over 4x the channels; why try it: its
+    first conv reads a map of a few channels, which leaves tensor cores mostly idle."""
+    k, s = w.shape[0], stride
+    if s == 1:
+        return _lax_conv(x, w, stride, padding)
+    if padding == "SAME":
+        x = _pad_same(x, k, s)
+    kp = -(-k // s) * s
+    if kp != k:
+        w = jnp.pad(w, ((0, kp - k), (0, kp - k), (0, 0), (0, 0)))
+        x = jnp.pad(x, ((0, 0), (0, kp - k), (0, kp - k), (0, 0)))
+    return _space_to_depth_conv(x, w, s, "VALID")
+
+
 CONV_IMPLS = {"lax": _lax_conv, "patches": _patch_conv, "hybrid": _hybrid_conv,
-              "s2d": _space_to_depth_conv}
+              "s2d": _space_to_depth_conv, "s2d_pad": _padded_space_to_depth_conv}
 
 
 class Conv2D(nn.Module):
@@ -226,6 +245,8 @@ class Conv2D(nn.Module):
     - ``"s2d"``: a strided VALID conv whose kernel is a multiple of its stride as a stride-1
       ``lax`` conv over space-to-depth blocks (more channels, smaller kernel); others as
       ``lax``. Twice ``lax``'s speed for SimpleCNN at 256x256 on an H100 (bfloat16);
+    - ``"s2d_pad"``: every strided conv as ``s2d``, SAME padding and kernels that are not a
+      multiple of the stride included (zero padding, zero taps); stride 1 as ``lax``;
     - ``"auto"``: ``"hybrid"`` when the default backend is the CPU, else ``"s2d"``.
     """
 

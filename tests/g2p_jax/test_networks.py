@@ -60,7 +60,7 @@ def test_patch_convolution_equals_lax_convolution(padding, kernel, stride, size)
     lax_conv = Conv2D(7, kernel, stride, padding, impl="lax")
     params = lax_conv.init(jax.random.PRNGKey(1), x)
     want = lax_conv.apply(params, x)
-    for impl in ("patches", "hybrid", "s2d"):
+    for impl in ("patches", "hybrid", "s2d", "s2d_pad"):
         conv = Conv2D(7, kernel, stride, padding, impl=impl)
         np.testing.assert_allclose(conv.apply(params, x), want, rtol=1e-4, atol=1e-4)
     # The hybrid's hand-made gradient equals lax's.
@@ -73,9 +73,10 @@ def test_patch_convolution_equals_lax_convolution(padding, kernel, stride, size)
         return lambda x: (Conv2D(7, kernel, stride, padding, impl=impl).apply(params, x) ** 2).sum()
     chex.assert_trees_all_close(jax.grad(loss_x("hybrid"))(x), jax.grad(loss_x("lax"))(x),
                                 rtol=1e-3, atol=1e-3)
-    chex.assert_trees_all_close(jax.grad(loss("s2d"))(params), g_lax, rtol=1e-3, atol=1e-3)
-    chex.assert_trees_all_close(jax.grad(loss_x("s2d"))(x), jax.grad(loss_x("lax"))(x),
-                                rtol=1e-3, atol=1e-3)
+    for impl in ("s2d", "s2d_pad"):
+        chex.assert_trees_all_close(jax.grad(loss(impl))(params), g_lax, rtol=1e-3, atol=1e-3)
+        chex.assert_trees_all_close(jax.grad(loss_x(impl))(x), jax.grad(loss_x("lax"))(x),
+                                    rtol=1e-3, atol=1e-3)
 
 
 @pytest.mark.parametrize("kernel, stride, size", [(8, 4, 256), (8, 4, 37), (4, 2, 63),
@@ -92,6 +93,19 @@ def test_space_to_depth_conv_folds_blocks_into_channels(kernel, stride, size):
     hlo = jax.jit(Conv2D(5, kernel, stride, impl="s2d").apply).lower(params, x).as_text()
     taps = kernel // stride
     assert f"tensor<{taps}x{taps}x{stride * stride * 3}x5xf32>" in hlo
+
+
+@pytest.mark.parametrize("padding, size", [("SAME", 100), ("SAME", 25), ("VALID", 15)])
+def test_padded_space_to_depth_conv_folds_a_k3_s2_conv(padding, size):
+    """``s2d_pad`` runs the grid expert's k3 s2 conv (SAME, odd and even sizes; VALID too) as a
+    2x2 stride-1 conv over 4x the channels, equal to lax's."""
+    x = jax.random.uniform(jax.random.PRNGKey(0), (2, size, size, 3))
+    lax_conv = Conv2D(5, 3, 2, padding, impl="lax")
+    params = lax_conv.init(jax.random.PRNGKey(1), x)
+    conv = Conv2D(5, 3, 2, padding, impl="s2d_pad")
+    np.testing.assert_allclose(conv.apply(params, x), lax_conv.apply(params, x),
+                               rtol=1e-4, atol=1e-4)
+    assert "tensor<2x2x12x5xf32>" in jax.jit(conv.apply).lower(params, x).as_text()
 
 
 @pytest.mark.parametrize("backend, kernel_shape", [("cpu", "8x8x3x5"), ("gpu", "2x2x48x5")])

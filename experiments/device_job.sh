@@ -109,11 +109,14 @@ for step in "$@"; do
     continue
   fi
   routine=$a reward=$b
-  teacher=()  # this machine's own expert run, else the one carried in
-  if [ ! -d "runs/pointnav/$PRESET/$reward/expert/checkpoints" ] && [ -d "runs/export/$reward" ]
-  then
-    case $routine in gridtopix*|shortest_path_il) teacher=(--teacher "runs/export/$reward");; esac
-  fi
+  teacher=()  # this machine's own finished expert run, else the one carried in
+  case $routine in gridtopix*|shortest_path_il)
+    if ! { [ -d "runs/pointnav/$PRESET/$reward/expert/checkpoints" ] \
+           && grep -q '"expert"' "runs/res/pointnav/$PRESET/$reward/summary.json" 2>/dev/null; } \
+       && [ -d "runs/export/$reward" ]; then
+      teacher=(--teacher "runs/export/$reward")
+    fi;;
+  esac
   limit=$(left)
   say "$routine $reward, time limit ${limit}s ${teacher[*]}"
   python3 experiments/pointnav.py --preset "$PRESET" --reward "$reward" --routine "$routine" \

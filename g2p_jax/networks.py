@@ -247,7 +247,9 @@ class Conv2D(nn.Module):
       ``lax``. Twice ``lax``'s speed for SimpleCNN at 256x256 on an H100 (bfloat16);
     - ``"s2d_pad"``: every strided conv as ``s2d``, SAME padding and kernels that are not a
       multiple of the stride included (zero padding, zero taps); stride 1 as ``lax``;
-    - ``"auto"``: ``"hybrid"`` when the default backend is the CPU, else ``"s2d"``.
+    - ``"auto"``: ``"hybrid"`` when the default backend is the CPU, else ``"s2d_pad"`` (for
+      SimpleCNN's VALID convs, whose kernels are multiples of their strides, the same
+      computation as ``"s2d"``).
     """
 
     features: int
@@ -266,8 +268,10 @@ class Conv2D(nn.Module):
         b = self.param("bias", nn.initializers.zeros, (self.features,))
         impl = self.impl
         if impl == "auto":
-            # s2d on accelerators: measured 1.95x over lax on an H100 (see the docstring).
-            impl = "hybrid" if jax.default_backend() == "cpu" else "s2d"
+            # On one H100 (bfloat16): the s2d fold ran GridToPix at 256x256 1.95x faster than
+            # lax, and s2d_pad, which also folds the grid expert's k3 s2 SAME convs, ran the
+            # expert 1.18x faster than lax (results/bench/*-train-expert-convs*.md).
+            impl = "hybrid" if jax.default_backend() == "cpu" else "s2d_pad"
         if impl not in CONV_IMPLS:
             raise ValueError(f"unknown conv impl {impl!r}; choose from {sorted(CONV_IMPLS)}")
         x, w, b = (a.astype(self.dtype) for a in (x, w, b))

@@ -108,17 +108,22 @@ def test_padded_space_to_depth_conv_folds_a_k3_s2_conv(padding, size):
     assert "tensor<2x2x12x5xf32>" in jax.jit(conv.apply).lower(params, x).as_text()
 
 
-@pytest.mark.parametrize("backend, kernel_shape", [("cpu", "8x8x3x5"), ("gpu", "2x2x48x5")])
-def test_auto_conv_is_hybrid_on_cpu_and_s2d_elsewhere(monkeypatch, backend, kernel_shape):
-    """``auto`` picks by backend: the CPU's hybrid keeps the 8x8x3 kernel; elsewhere the s2d
-    form, which doubled GridToPix's rate at 256x256 on an H100, folds it to 2x2x48."""
-    x = jax.random.uniform(jax.random.PRNGKey(0), (2, 64, 64, 3))
-    params = Conv2D(5, 8, 4, impl="lax").init(jax.random.PRNGKey(1), x)
+@pytest.mark.parametrize("backend, kernel_shape, grid_kernel_shape",
+                         [("cpu", "8x8x3x5", "3x3x3x5"), ("gpu", "2x2x48x5", "2x2x12x5")])
+def test_auto_conv_is_hybrid_on_cpu_and_s2d_pad_elsewhere(monkeypatch, backend, kernel_shape,
+                                                          grid_kernel_shape):
+    """``auto`` picks by backend: the CPU's hybrid keeps the 8x8x3 kernel and the grid
+    expert's 3x3 SAME one; elsewhere the s2d_pad form folds them to 2x2x48 (SimpleCNN's first
+    layer) and 2x2x12 (the expert's k3 s2 SAME conv)."""
     monkeypatch.setattr(jax, "default_backend", lambda: backend)
-    hlo = jax.jit(Conv2D(5, 8, 4).apply).lower(params, x).as_text()
-    assert f"tensor<{kernel_shape}xf32>" in hlo
+    for (kernel, stride, padding, size), shape in [((8, 4, "VALID", 64), kernel_shape),
+                                                   ((3, 2, "SAME", 100), grid_kernel_shape)]:
+        x = jax.random.uniform(jax.random.PRNGKey(0), (2, size, size, 3))
+        params = Conv2D(5, kernel, stride, padding, impl="lax").init(jax.random.PRNGKey(1), x)
+        hlo = jax.jit(Conv2D(5, kernel, stride, padding).apply).lower(params, x).as_text()
+        assert f"tensor<{shape}xf32>" in hlo
     if backend == "cpu":  # no folded kernel there
-        assert "tensor<2x2x48x5xf32>" not in hlo
+        assert "tensor<2x2x12x5xf32>" not in hlo
 
 
 def test_bfloat16_compute_shares_params_and_stays_close_to_float32():

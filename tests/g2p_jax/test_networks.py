@@ -116,14 +116,15 @@ def test_auto_conv_is_hybrid_on_cpu_and_s2d_pad_elsewhere(monkeypatch, backend, 
     expert's 3x3 SAME one; elsewhere the s2d_pad form folds them to 2x2x48 (SimpleCNN's first
     layer) and 2x2x12 (the expert's k3 s2 SAME conv)."""
     monkeypatch.setattr(jax, "default_backend", lambda: backend)
-    for (kernel, stride, padding, size), shape in [((8, 4, "VALID", 64), kernel_shape),
-                                                   ((3, 2, "SAME", 100), grid_kernel_shape)]:
+    convs = [((8, 4, "VALID", 64), kernel_shape, "2x2x48x5"),
+             ((3, 2, "SAME", 100), grid_kernel_shape, "2x2x12x5")]
+    for (kernel, stride, padding, size), shape, folded in convs:
         x = jax.random.uniform(jax.random.PRNGKey(0), (2, size, size, 3))
         params = Conv2D(5, kernel, stride, padding, impl="lax").init(jax.random.PRNGKey(1), x)
         hlo = jax.jit(Conv2D(5, kernel, stride, padding).apply).lower(params, x).as_text()
         assert f"tensor<{shape}xf32>" in hlo
-    if backend == "cpu":  # no folded kernel there
-        assert "tensor<2x2x12x5xf32>" not in hlo
+        if backend == "cpu":  # no folded kernel there
+            assert f"tensor<{folded}xf32>" not in hlo
 
 
 def test_bfloat16_compute_shares_params_and_stays_close_to_float32():

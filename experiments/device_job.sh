@@ -14,7 +14,8 @@
 #         OUT (where files to bring back go, default runs/out), WHEELS (folder of wheels to
 #         install into /tmp/site first; unset: none), CARRY (folder of files carried in,
 #         default .gpujobs/carry: expert-REWARD-policy.tgz is unpacked as runs/export/REWARD
-#         and used as the teacher when this machine has no expert run of its own).
+#         and used as the teacher when this machine has no expert run of its own; so is a
+#         committed results/pointnav/PRESET/REWARD/expert-policy.tgz).
 # Brings back: $OUT/res.tgz (runs/res: summaries, metrics, plots; runs/bench), $OUT/log.txt, and
 # $OUT/expert-REWARD-policy.tgz for each finished expert (a policy export, no train state), and
 # for a stopped run of at most PACK_MAX_MB (44) MiB, $OUT/pack-REWARD-ROUTINE.tgz.partNN (15 MiB
@@ -48,9 +49,14 @@ if [ -d "results/pointnav/$PRESET" ] && [ ! -e "runs/res/.seeded" ]; then
   mkdir -p runs/res/pointnav && cp -r "results/pointnav/$PRESET" runs/res/pointnav/
   touch runs/res/.seeded
 fi
-for f in "$CARRY"/expert-*-policy.tgz; do
+# Teachers: carried in, or committed beside a preset's results (results/pointnav/PRESET/REWARD/
+# expert-policy.tgz, ~12 MiB), so an expert trained in one session teaches in the next.
+for f in "$CARRY"/expert-*-policy.tgz results/pointnav/"$PRESET"/*/expert-policy.tgz; do
   [ -e "$f" ] || continue
-  reward=$(basename "$f" | sed 's/^expert-\(.*\)-policy.tgz$/\1/')
+  case $f in
+    "$CARRY"/*) reward=$(basename "$f" | sed 's/^expert-\(.*\)-policy.tgz$/\1/');;
+    *) reward=$(basename "$(dirname "$f")");;
+  esac
   [ -d "runs/export/$reward" ] || { mkdir -p "runs/export/$reward" && \
     tar -xzf "$f" -C "runs/export/$reward" && say "unpacked $f"; }
 done
@@ -65,6 +71,7 @@ done
 
 FINISHED=()  # rewards whose expert this command finished
 UNFINISHED=""  # run directory of the step this command stopped
+STATUS=0  # the exit status: that of a step that failed (a stopped chunk is not a failure)
 finish() {
   set +e
   if [ -n "$UNFINISHED" ] && [ -d "$UNFINISHED/checkpoints" ] \
@@ -92,7 +99,8 @@ finish() {
       tar -czf "$OUT/expert-$reward-policy.tgz" -C "runs/export-new/$reward" . && \
       say "exported $d ($(du -h "$OUT/expert-$reward-policy.tgz" | cut -f1))"
   done
-  tar -czf "$OUT/res.tgz" runs/res runs/bench
+  # A committed teacher came in with the seeded results; it need not go back.
+  tar -czf "$OUT/res.tgz" --exclude=expert-policy.tgz runs/res runs/bench
   say "done"
 }
 trap finish EXIT
@@ -128,7 +136,9 @@ for step in "$@"; do
   if [ $rc -ne 0 ] || tail -n 40 "$LOG" | grep -q "^$routine: stopped early"; then
     say "$routine $reward unfinished (rc $rc); the same step resumes it"
     UNFINISHED=runs/pointnav/$PRESET/$reward/$routine
+    STATUS=$rc
     break
   fi
-  [ "$routine" = expert ] && FINISHED+=("$reward")
+  if [ "$routine" = expert ]; then FINISHED+=("$reward"); fi
 done
+exit "$STATUS"

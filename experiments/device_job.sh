@@ -10,7 +10,8 @@
 # Steps:  ROUTINE:REWARD          experiments/pointnav.py --preset $PRESET --routine ROUTINE
 #         bench:ROUTINE:IMAGE[:IMPL,...]  experiments/bench.py's train section at that camera
 #                                 size, with those conv forms (default auto)
-# Env:    LIMIT (seconds of the whole command, default 570), PRESET (paper), DTYPE (bfloat16),
+# Env:    LIMIT (seconds of the whole command, default 570), MARGIN (seconds of it kept for the
+#         export and the packing, default 40), PRESET (paper), DTYPE (bfloat16),
 #         OUT (where files to bring back go, default runs/out), WHEELS (folder of wheels to
 #         install into /tmp/site first; unset: none), CARRY (folder of files carried in,
 #         default .gpujobs/carry: expert-REWARD-policy.tgz is unpacked as runs/export/REWARD
@@ -19,7 +20,8 @@
 # Brings back: $OUT/res.tgz (runs/res: summaries, metrics, plots; runs/bench), $OUT/log.txt, and
 # $OUT/expert-REWARD-policy.tgz for each finished expert (a policy export, no train state), and
 # for a stopped run of at most PACK_MAX_MB (44) MiB, $OUT/pack-REWARD-ROUTINE.tgz.partNN (15 MiB
-# parts), which a fresh machine unpacks from CARRY and resumes.
+# parts), which a fresh machine unpacks from CARRY and resumes (PACK_MAX_MB=0: never packs,
+# for a run that will resume on this same machine).
 set -u
 LIMIT=${LIMIT:-570}
 PRESET=${PRESET:-paper}
@@ -27,7 +29,7 @@ DTYPE=${DTYPE:-bfloat16}
 OUT=${OUT:-runs/out}
 CARRY=${CARRY:-.gpujobs/carry}
 START=$(date +%s)
-MARGIN=40  # seconds kept for the export and the packing after the last step
+MARGIN=${MARGIN:-40}  # seconds kept for the export and the packing after the last step
 mkdir -p "$OUT" runs/res runs/bench runs/export
 LOG="$OUT/log.txt"
 left() { echo $((LIMIT - ($(date +%s) - START) - MARGIN)); }
@@ -74,7 +76,7 @@ UNFINISHED=""  # run directory of the step this command stopped
 STATUS=0  # the exit status: that of a step that failed (a stopped chunk is not a failure)
 finish() {
   set +e
-  if [ -n "$UNFINISHED" ] && [ -d "$UNFINISHED/checkpoints" ] \
+  if [ -n "$UNFINISHED" ] && [ "${PACK_MAX_MB:-44}" -gt 0 ] && [ -d "$UNFINISHED/checkpoints" ] \
       && [ "$(du -sm "$UNFINISHED/checkpoints" | cut -f1)" -le 200 ]; then
     # Pack the stopped run (its latest checkpoint) so a fresh machine can resume it; only
     # runs small enough to come back and be carried in again (an expert, not a pixel run).

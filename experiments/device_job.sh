@@ -11,7 +11,8 @@
 #         bench:ROUTINE:IMAGE[:IMPL,...]  experiments/bench.py's train section at that camera
 #                                 size, with those conv forms (default auto)
 # Env:    LIMIT (seconds of the whole command, default 570), MARGIN (seconds of it kept for the
-#         export and the packing, default 40), PRESET (paper), DTYPE (bfloat16),
+#         export and the packing, default 40), PRESET (paper), DTYPE (bfloat16), STEPS (each
+#         routine's budget; default the preset's),
 #         OUT (where files to bring back go, default runs/out), WHEELS (folder of wheels to
 #         install into /tmp/site first; unset: none), CARRY (folder of files carried in,
 #         default .gpujobs/carry: expert-REWARD-policy.tgz is unpacked as runs/export/REWARD
@@ -131,7 +132,7 @@ for step in "$@"; do
   say "$routine $reward, time limit ${limit}s ${teacher[*]}"
   python3 experiments/pointnav.py --preset "$PRESET" --reward "$reward" --routine "$routine" \
     --compute-dtype "$DTYPE" --no-progress --results runs/res "${teacher[@]}" \
-    --time-limit "$limit" >"$OUT/step.txt" 2>&1
+    ${STEPS:+--steps "$STEPS"} --time-limit "$limit" >"$OUT/step.txt" 2>&1
   rc=$?
   cat "$OUT/step.txt" >>"$LOG" && rm "$OUT/step.txt"
   tail -n 4 "$LOG" >&2

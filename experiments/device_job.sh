@@ -20,9 +20,10 @@
 #         committed results/pointnav/PRESET/REWARD/expert-policy.tgz).
 # Brings back: $OUT/res.tgz (runs/res: summaries, metrics, plots; runs/bench), $OUT/log.txt, and
 # $OUT/expert-REWARD-policy.tgz for each finished expert (a policy export, no train state), and
-# for a stopped run of at most PACK_MAX_MB (44) MiB, $OUT/pack-REWARD-ROUTINE.tgz.partNN (15 MiB
-# parts), which a fresh machine unpacks from CARRY and resumes (PACK_MAX_MB=0: never packs,
-# for a run that will resume on this same machine).
+# for a stopped run of at most PACK_MAX_MB MiB (default: what the 64 MiB carry limit leaves
+# beside this tree), $OUT/pack-REWARD-ROUTINE.tgz.partNN (15 MiB parts), which a fresh machine
+# unpacks from CARRY and resumes (PACK_MAX_MB=0: never packs, for a run that will resume on
+# this same machine). STEP_LIMIT caps each step's --time-limit (seconds).
 set -u
 LIMIT=${LIMIT:-570}
 PRESET=${PRESET:-paper}
@@ -32,6 +33,10 @@ CARRY=${CARRY:-.gpujobs/carry}
 START=$(date +%s)
 MARGIN=${MARGIN:-40}  # seconds kept for the export and the packing after the last step
 mkdir -p "$OUT" runs/res runs/bench runs/export
+# A carried-in tree is at most 64 MiB: a pack must fit beside this tree (the checkout, the
+# wheels, committed teachers), less runs/ (the machine's own), with 2 MiB to spare.
+TREE_MB=$(du -sm --exclude=./runs --exclude=./.git --exclude=./.gpujobs . | cut -f1)
+PACK_MAX_MB=${PACK_MAX_MB:-$((62 - TREE_MB))}
 LOG="$OUT/log.txt"
 left() { echo $((LIMIT - ($(date +%s) - START) - MARGIN)); }
 say() { echo "[$(($(date +%s) - START))s] $*" | tee -a "$LOG" >&2; }
@@ -77,18 +82,21 @@ UNFINISHED=""  # run directory of the step this command stopped
 STATUS=0  # the exit status: that of a step that failed (a stopped chunk is not a failure)
 finish() {
   set +e
-  if [ -n "$UNFINISHED" ] && [ "${PACK_MAX_MB:-44}" -gt 0 ] && [ -d "$UNFINISHED/checkpoints" ] \
+  if [ -n "$UNFINISHED" ] && [ "$PACK_MAX_MB" -gt 0 ] && [ -d "$UNFINISHED/checkpoints" ] \
       && [ "$(du -sm "$UNFINISHED/checkpoints" | cut -f1)" -le 200 ]; then
     # Pack the stopped run (its latest checkpoint) so a fresh machine can resume it; only
     # runs small enough to come back and be carried in again (an expert, not a pixel run).
     name=pack-$(basename "$(dirname "$UNFINISHED")")-$(basename "$UNFINISHED")
     last=$(ls "$UNFINISHED/checkpoints" | grep -E '^[0-9]+$' | sort -n | tail -n 1)
-    (cd "$(dirname "$UNFINISHED")" && r=$(basename "$UNFINISHED") && \
-      { find "$r" -path "$r/checkpoints" -prune -o -type f -print; echo "$r/checkpoints/$last"; } \
+    # The latest checkpoint without its `policy` item: resuming reads only `state` and
+    # `config`, and the params' second copy would take the paper expert's pack from ~40 MiB
+    # to ~52, past what can be carried back in.
+    (cd "$(dirname "$UNFINISHED")" && r=$(basename "$UNFINISHED") && c=$r/checkpoints/$last && \
+      { find "$r" -path "$r/checkpoints" -prune -o -type f -print
+        find "$c" -path "$c/policy" -prune -o -type f -print; } \
       | tar -czf - -T -) >runs/pack.tgz
     size=$(( $(stat -c %s runs/pack.tgz) / 1048576 ))
-    # The carried-in tree is at most 64 MiB: the checkout (~11) and wheels (~7) leave ~44.
-    if [ "$size" -le "${PACK_MAX_MB:-44}" ]; then
+    if [ "$size" -le "$PACK_MAX_MB" ]; then
       split -b 15M -d runs/pack.tgz "$OUT/$name.tgz.part"
       say "packed $UNFINISHED at checkpoint $last ($size MiB) as $OUT/$name.tgz.part*"
     else
@@ -129,6 +137,7 @@ for step in "$@"; do
     fi;;
   esac
   limit=$(left)
+  if [ -n "${STEP_LIMIT:-}" ] && [ "$STEP_LIMIT" -lt "$limit" ]; then limit=$STEP_LIMIT; fi
   say "$routine $reward, time limit ${limit}s ${teacher[*]}"
   python3 experiments/pointnav.py --preset "$PRESET" --reward "$reward" --routine "$routine" \
     --compute-dtype "$DTYPE" --no-progress --results runs/res "${teacher[@]}" \
@@ -136,7 +145,9 @@ for step in "$@"; do
   rc=$?
   cat "$OUT/step.txt" >>"$LOG" && rm "$OUT/step.txt"
   tail -n 4 "$LOG" >&2
-  if [ $rc -ne 0 ] || tail -n 40 "$LOG" | grep -q "^$routine: stopped early"; then
+  # Stopped after a chunk, or before it began (the limit had passed while the env was built).
+  if [ $rc -ne 0 ] || tail -n 40 "$LOG" \
+      | grep -q -e "^$routine: stopped early" -e "^--time-limit reached before $routine;"; then
     say "$routine $reward unfinished (rc $rc); the same step resumes it"
     UNFINISHED=runs/pointnav/$PRESET/$reward/$routine
     STATUS=$rc

@@ -55,6 +55,8 @@ export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-0.95}
 # Results merge into the committed ones, so summary.json keeps every routine.
 if [ -d "results/pointnav/$PRESET" ] && [ ! -e "runs/res/.seeded" ]; then
   mkdir -p runs/res/pointnav && cp -r "results/pointnav/$PRESET" runs/res/pointnav/
+  # Committed teachers are read from results/ below; they need not go back in res.tgz.
+  find runs/res/pointnav -name expert-policy.tgz -delete
   touch runs/res/.seeded
 fi
 # Teachers: carried in, or committed beside a preset's results (results/pointnav/PRESET/REWARD/
@@ -110,8 +112,7 @@ finish() {
       tar -czf "$OUT/expert-$reward-policy.tgz" -C "runs/export-new/$reward" . && \
       say "exported $d ($(du -h "$OUT/expert-$reward-policy.tgz" | cut -f1))"
   done
-  # A committed teacher came in with the seeded results; it need not go back.
-  tar -czf "$OUT/res.tgz" --exclude=expert-policy.tgz runs/res runs/bench
+  tar -czf "$OUT/res.tgz" runs/res runs/bench
   say "done"
 }
 trap finish EXIT

@@ -12,7 +12,8 @@
 #                                 size, with those conv forms (default auto)
 # Env:    LIMIT (seconds of the whole command, default 570), MARGIN (seconds of it kept for the
 #         export and the packing, default 40), PRESET (paper), DTYPE (bfloat16), STEPS (each
-#         routine's budget; default the preset's),
+#         routine's budget; default the preset's), TRAIN_ENVS (the bench steps' env batch;
+#         default the preset's),
 #         OUT (where files to bring back go, default runs/out), WHEELS (folder of wheels to
 #         install into /tmp/site first; unset: none), CARRY (folder of files carried in,
 #         default .gpujobs/carry: expert-REWARD-policy.tgz is unpacked as runs/export/REWARD
@@ -125,7 +126,8 @@ for step in "$@"; do
     say "bench $b at ${c}x$c, convs ${impls//,/ }"
     timeout "$(left)" python3 experiments/bench.py --sections train --routines "$b" \
       --train-image "$c" --updates 1 --repeats 2 --dtypes "$DTYPE" --out runs/bench \
-      --conv-impls ${impls//,/ } --name "gpu-train-$b-pix$c-${impls//,/-}" 2>&1 | tee -a "$LOG"
+      --conv-impls ${impls//,/ } ${TRAIN_ENVS:+--train-envs "$TRAIN_ENVS"} \
+      --name "gpu-train-$b-pix$c-${impls//,/-}${TRAIN_ENVS:+-envs$TRAIN_ENVS}" 2>&1 | tee -a "$LOG"
     continue
   fi
   routine=$a reward=$b

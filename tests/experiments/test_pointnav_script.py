@@ -11,22 +11,37 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "experime
 import pointnav  # noqa: E402
 
 
-def test_every_routine_runs_and_is_summarised(tmp_path):
+def _run_and_check(tmp_path, routines):
+    """Runs each of ``routines`` (the same results and runs folders, as separate commands) and
+    checks that summary.json, the metrics files and the plot hold all of them."""
     results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
-    args = ["--preset", "test", "--routine", "all", "--results", results, "--runs", runs,
-            "--no-progress"]
-    summary = pointnav.main(args)
+    for routine in routines:
+        summary = pointnav.main(["--preset", "test", "--routine", routine, "--results", results,
+                                 "--runs", runs, "--no-progress"])
     out = os.path.join(results, "pointnav", "test", "terminal")
     with open(os.path.join(out, "summary.json")) as f:
         on_disk = json.load(f)
-    assert on_disk["routines"].keys() == summary["routines"].keys() == set(pointnav.GROUPS["all"])
+    want = {r for routine in routines for r in pointnav.GROUPS.get(routine, (routine,))}
+    assert on_disk["routines"].keys() == summary["routines"].keys() == want
     assert "device" in on_disk and "pointnav.py" in on_disk["command"]
     for routine, entry in on_disk["routines"].items():
         for label in ("@10%", "@100%"):
             assert 0.0 <= entry[label]["spl"] <= entry[label]["success"] <= 1.0, routine
         assert os.path.exists(os.path.join(out, f"{routine}.metrics.jsonl"))
-    assert on_disk["routines"]["gridtopix"]["teacher"].endswith("expert")
+    taught = want & {"gridtopix", "gridtopix_then_directpix"}
+    assert taught and all(on_disk["routines"][r]["teacher"].endswith("expert") for r in taught)
     assert os.path.getsize(os.path.join(out, "learning_curves.png")) > 10_000
+
+
+def test_expert_then_its_student_run_and_are_summarised(tmp_path):
+    # GridToPix->DirectPix takes both of the pixel routines' code paths (imitation of the
+    # expert, then PPO); every routine is the slow test below (each costs ~1 min of compiling).
+    _run_and_check(tmp_path, ["expert", "gridtopix_then_directpix"])
+
+
+@pytest.mark.slow
+def test_every_routine_runs_and_is_summarised(tmp_path):
+    _run_and_check(tmp_path, ["all"])
 
 
 def test_bad_arguments_are_refused(tmp_path, capsys):

@@ -11,14 +11,18 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "experime
 import predator_prey  # noqa: E402
 
 
-def test_every_routine_runs_and_is_summarised(tmp_path):
+def _run_and_check(tmp_path, routines):
+    """Runs each of ``routines`` into the same results and runs folders and checks that
+    summary.json, the table and the plot hold all of them."""
     results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
-    summary = predator_prey.main(["--preset", "test", "--results", results, "--runs", runs,
-                                  "--no-progress"])
+    for routine in routines:
+        summary = predator_prey.main(["--preset", "test", "--routine", routine,
+                                      "--results", results, "--runs", runs, "--no-progress"])
     out = os.path.join(results, "predator_prey", "test", "n3", "shaped")
     with open(os.path.join(out, "summary.json")) as f:
         on_disk = json.load(f)
-    assert on_disk["routines"].keys() == summary["routines"].keys() == set(predator_prey.ROUTINES)
+    want = set(predator_prey.ROUTINES) if routines == ["main"] else set(routines)
+    assert on_disk["routines"].keys() == summary["routines"].keys() == want
     for routine, entry in on_disk["routines"].items():
         for label in ("@10%", "@100%"):
             assert set(entry[label]) == {"reward", "collisions"}, routine
@@ -27,9 +31,21 @@ def test_every_routine_runs_and_is_summarised(tmp_path):
             assert entry[label]["reward"] == ev["reward_shaped"]
             assert entry[label]["collisions"] >= 0.0
             assert ev["reward_shaped"] <= 10 * ev["collisions"]  # the shaping term is <= 0
-    assert on_disk["routines"]["gridtopix"]["teacher"].endswith("expert")
-    assert "| gridtopix |" in open(os.path.join(out, "table.md")).read()
+        assert f"| {routine} |" in open(os.path.join(out, "table.md")).read()
+    taught = want & {"gridtopix", "gridtopix_then_directpix"}
+    assert taught and all(on_disk["routines"][r]["teacher"].endswith("expert") for r in taught)
     assert os.path.getsize(os.path.join(out, "learning_curves.png")) > 10_000
+
+
+def test_expert_then_its_student_run_and_are_summarised(tmp_path):
+    # GridToPix->DirectPix takes both pixel code paths (imitation of the expert, then PPO);
+    # all four routines are the slow test below.
+    _run_and_check(tmp_path, ["expert", "gridtopix_then_directpix"])
+
+
+@pytest.mark.slow
+def test_every_routine_runs_and_is_summarised(tmp_path):
+    _run_and_check(tmp_path, ["main"])
 
 
 def test_bad_arguments_are_refused(tmp_path):

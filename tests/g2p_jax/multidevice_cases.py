@@ -3,6 +3,7 @@ devices (``XLA_FLAGS=--xla_force_host_platform_device_count=4`` must be set befo
 so these cannot share the main test process). Not collected on their own (no ``test_`` prefix).
 """
 
+import functools
 import json
 
 import chex
@@ -66,25 +67,36 @@ def test_four_devices_are_available():
     assert jax.device_count() == 4, "run with --xla_force_host_platform_device_count=4"
 
 
-@pytest.mark.parametrize("name", sorted(CASES))
-def test_one_two_and_four_devices_agree(name):
-    cfg = CASES[name]
-    chunks = 4 if name == "il_then_ppo_cnn" else 2  # through the IL -> RL switch
-    _, ref_state, ref_hist = train_chunks(cfg, 1, chunks)
-    for devices in (2, 4):
-        trainer, state, hist = train_chunks(cfg, devices, chunks)
-        # The environment batch is really split: each device holds a quarter (a half) of it.
-        carry = state.runner.carry
-        assert len(carry.sharding.device_set) == devices
-        assert carry.addressable_shards[0].data.shape[0] == carry.shape[0] // devices
-        assert len(state.params["params"]["actor"]["kernel"].sharding.device_set) == devices
-        chex.assert_trees_all_close(jax.device_get(state.params),
-                                    jax.device_get(ref_state.params), **TOL)
-        for got, want in zip(hist, ref_hist, strict=True):
-            losses = {k: v for k, v in want.items() if "loss" in k or k == "agreement"}
-            assert losses, want.keys()
-            for k, v in losses.items():
-                np.testing.assert_allclose(got[k], v, **TOL, err_msg=f"{name} {devices} {k}")
+@functools.cache
+def one_device_run(name):
+    """The one-device reference of a case, shared by its 2- and 4-device comparisons."""
+    _, state, hist = train_chunks(CASES[name], 1, CHUNKS.get(name, 2))
+    return jax.device_get(state.params), hist
+
+
+CHUNKS = {"il_then_ppo_cnn": 4}  # through the IL -> RL switch; the other cases train 2 chunks
+
+
+# Four devices split every batch unevenly enough to catch a wrong reduction; two devices is
+# the same code path and costs another compile per case, so it is in the slow set.
+# A2C differs from PPO only in its loss, not in how anything is reduced across devices.
+@pytest.mark.parametrize("devices", [4, pytest.param(2, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "a2c" else n
+                                  for n in sorted(CASES)])
+def test_more_devices_agree_with_one(name, devices):
+    ref_params, ref_hist = one_device_run(name)
+    trainer, state, hist = train_chunks(CASES[name], devices, CHUNKS.get(name, 2))
+    # The environment batch is really split: each device holds a quarter (a half) of it.
+    carry = state.runner.carry
+    assert len(carry.sharding.device_set) == devices
+    assert carry.addressable_shards[0].data.shape[0] == carry.shape[0] // devices
+    assert len(state.params["params"]["actor"]["kernel"].sharding.device_set) == devices
+    chex.assert_trees_all_close(jax.device_get(state.params), ref_params, **TOL)
+    for got, want in zip(hist, ref_hist, strict=True):
+        losses = {k: v for k, v in want.items() if "loss" in k or k == "agreement"}
+        assert losses, want.keys()
+        for k, v in losses.items():
+            np.testing.assert_allclose(got[k], v, **TOL, err_msg=f"{name} {devices} {k}")
 
 
 def _records(out_dir):
@@ -94,12 +106,20 @@ def _records(out_dir):
             for r in rows]
 
 
+@pytest.fixture(scope="module")
+def straight_run(tmp_path_factory):
+    """One uninterrupted one-device run of the "ppo" case: (its run dir, its evaluations)."""
+    env = wrap_for_training(Toy(), REWARD)
+    straight = str(tmp_path_factory.mktemp("straight"))
+    return straight, run(CASES["ppo"], env, env.default_params, straight, progress=False)
+
+
 @pytest.mark.parametrize("first,second", [(4, 1), (1, 4)])
-def test_checkpoints_resume_on_another_device_count(tmp_path, first, second):
+def test_checkpoints_resume_on_another_device_count(tmp_path, straight_run, first, second):
     env = wrap_for_training(Toy(), REWARD)
     cfg = CASES["ppo"]
-    straight, split = str(tmp_path / "straight"), str(tmp_path / "split")
-    full = run(cfg, env, env.default_params, straight, progress=False)
+    straight, full = straight_run
+    split = str(tmp_path / "split")
     run(cfg, env, env.default_params, split, progress=False, max_chunks=2,
         mesh=make_mesh(first))
     resumed = run(cfg, env, env.default_params, split, progress=False, mesh=make_mesh(second))

@@ -14,18 +14,29 @@ from g2p_jax.parallel import check_divisible, make_mesh, state_shardings
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def test_multidevice_cases_pass_on_four_cpu_devices():
+def _run_multidevice_cases(marks: str) -> None:
+    """Runs the cases that ``marks`` (a pytest -m expression) selects on 4 CPU devices."""
     env = {**os.environ, "JAX_PLATFORMS": "cpu",
            "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") +
                          " --xla_force_host_platform_device_count=4").strip()}
     proc = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", marks,
          os.path.join(HERE, "multidevice_cases.py")],
         env=env, cwd=os.path.dirname(os.path.dirname(HERE)), capture_output=True, text=True,
         timeout=1200,
     )
     assert proc.returncode == 0, proc.stdout[-6000:] + proc.stderr[-3000:]
     assert " passed" in proc.stdout and "failed" not in proc.stdout
+
+
+def test_multidevice_cases_pass_on_four_cpu_devices():
+    _run_multidevice_cases("not slow")
+
+
+@pytest.mark.slow
+def test_slow_multidevice_cases_pass_on_four_cpu_devices():
+    # The subprocess's own addopts deselect slow cases; this selects them (two devices, A2C).
+    _run_multidevice_cases("slow")
 
 
 def test_one_device_mesh_and_clear_errors():

@@ -1,5 +1,6 @@
-"""Smoke run of experiments/pointnav.py on the tiny ``test`` preset: every routine trains,
-is evaluated on the 994 fixed val episodes, and lands in summary.json with a plot."""
+"""Smoke run of experiments/pointnav.py on the tiny ``test`` preset: the expert and
+GridToPix->DirectPix (every routine, in the slow set) train, are evaluated on the 994 fixed val
+episodes, and land in summary.json with a plot."""
 
 import json
 import os

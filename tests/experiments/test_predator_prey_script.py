@@ -1,5 +1,6 @@
-"""Smoke run of experiments/predator_prey.py on the tiny ``test`` preset: all four routines
-train, are evaluated on the fixed episodes, and land in summary.json with a table and a plot."""
+"""Smoke run of experiments/predator_prey.py on the tiny ``test`` preset: the expert and
+GridToPix->DirectPix (all four routines, in the slow set) train, are evaluated on the fixed
+episodes, and land in summary.json with a table and a plot."""
 
 import json
 import os

@@ -77,8 +77,8 @@ def one_device_run(name):
 CHUNKS = {"il_then_ppo_cnn": 4}  # through the IL -> RL switch; the other cases train 2 chunks
 
 
-# Four devices split every batch unevenly enough to catch a wrong reduction; two devices is
-# the same code path and costs another compile per case, so it is in the slow set.
+# Two devices take the same code path as four, with larger shards, and cost another compile
+# per case, so they are in the slow set.
 # A2C differs from PPO only in its loss, not in how anything is reduced across devices.
 @pytest.mark.parametrize("devices", [4, pytest.param(2, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "a2c" else n

@@ -67,14 +67,14 @@ def test_four_devices_are_available():
     assert jax.device_count() == 4, "run with --xla_force_host_platform_device_count=4"
 
 
+CHUNKS = {"il_then_ppo_cnn": 4}  # through the IL -> RL switch; the other cases train 2 chunks
+
+
 @functools.cache
 def one_device_run(name):
     """The one-device reference of a case, shared by its 2- and 4-device comparisons."""
     _, state, hist = train_chunks(CASES[name], 1, CHUNKS.get(name, 2))
     return jax.device_get(state.params), hist
-
-
-CHUNKS = {"il_then_ppo_cnn": 4}  # through the IL -> RL switch; the other cases train 2 chunks
 
 
 # Two devices take the same code path as four, with larger shards, and cost another compile
@@ -85,7 +85,7 @@ CHUNKS = {"il_then_ppo_cnn": 4}  # through the IL -> RL switch; the other cases 
                                   for n in sorted(CASES)])
 def test_more_devices_agree_with_one(name, devices):
     ref_params, ref_hist = one_device_run(name)
-    trainer, state, hist = train_chunks(CASES[name], devices, CHUNKS.get(name, 2))
+    _, state, hist = train_chunks(CASES[name], devices, CHUNKS.get(name, 2))
     # The environment batch is really split: each device holds a quarter (a half) of it.
     carry = state.runner.carry
     assert len(carry.sharding.device_set) == devices

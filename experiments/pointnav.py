@@ -109,6 +109,9 @@ TRAIN_PRESETS = {
 TRAIN_PRESETS["cpu-paper-world"] = dataclasses.replace(
     TRAIN_PRESETS["cpu-small"], expert_steps=8_000_000, steps=2_000_000
 )
+# The paper's learners and budget with a 64x64 camera: a minibatch's conv activations are
+# 1/16 of 256x256's, so the pixel losses encode their frames in one batch.
+TRAIN_PRESETS["paper-64"] = dataclasses.replace(TRAIN_PRESETS["paper"], encode_chunks=1)
 
 VIEWS = {"expert": "grid"}  # every other routine's learner sees pixels
 

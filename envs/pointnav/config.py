@@ -157,3 +157,6 @@ PRESETS: dict[str, PointNavConfig] = {
 PRESETS["cpu-paper-world"] = dataclasses.replace(
     PRESETS["paper"], image_size=48, grid_size=16, grid_cell_m=0.3
 )
+# The paper's world and grid view with a 64x64 camera: the BPS line of work (Shacklett et
+# al., 2021) finds 64x64 enough for PointNav, and it trains several times faster than 256x256.
+PRESETS["paper-64"] = dataclasses.replace(PRESETS["paper"], image_size=64)

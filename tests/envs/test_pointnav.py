@@ -101,6 +101,8 @@ def test_interface_and_presets():
         if f.name not in PointNav.VIEW_FIELDS:
             assert getattr(small, f.name) == getattr(paper, f.name), f.name
     assert (small.image_size, small.grid_size) == (48, 16)
+    # paper-64 differs from paper in its camera alone.
+    assert PRESETS["paper-64"] == dataclasses.replace(paper, image_size=64)
     t, s = REWARD_STRUCTURES["terminal"], REWARD_STRUCTURES["shaped"]
     assert (t.success_reward, t.alpha, t.progress_weight, t.indep_weight) == (10.0, 0.9, 0, 0)
     assert (s.success_reward, s.alpha, s.progress_weight, s.indep_weight) == (10.0, 0, 1, 1)

@@ -117,7 +117,7 @@ VIEWS = {"expert": "grid"}  # every other routine's learner sees pixels
 
 
 def net_config(view: str, preset: TrainPreset) -> NetConfig:
-    common = dict(num_actions=4, polar_key="goal", hidden_size=preset.hidden_size,
+    common = dict(num_actions=4, polar_keys=("goal",), hidden_size=preset.hidden_size,
                   feature_size=preset.feature_size, action_bias=preset.action_bias)
     if view == "grid":
         return NetConfig(encoder="grid_cnn", image_key="map", conv_widths=preset.grid_conv_widths,

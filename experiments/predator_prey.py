@@ -91,10 +91,10 @@ def net_config(view: str, preset: TrainPreset) -> NetConfig:
     (k4 s2 convs, linear 256) on pixels; shared by all predators over the agent axis."""
     if view == "grid":
         return NetConfig(encoder="mlp", num_actions=5, vector_keys=("vec",),
-                         mlp_layers=preset.mlp_layers, recurrent=False)
+                         mlp_layers=preset.mlp_layers, core="none")
     return NetConfig(encoder="nature_cnn_k4", num_actions=5, image_key="rgb",
                      conv_widths=preset.conv_widths, feature_size=preset.feature_size,
-                     recurrent=False)
+                     core="none")
 
 
 def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int) -> TrainConfig:

@@ -42,6 +42,8 @@ ENCODERS: dict[str, tuple[tuple[tuple[int, int, int], ...], bool, str] | None] =
 }
 
 
+CORES = ("gru", "lstm", "none")
+
 COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 
@@ -54,16 +56,17 @@ class NetConfig:
             "nature_cnn_k4", "mlp").
         num_actions: size of the categorical action distribution.
         image_key: observation key fed to the conv encoder (e.g. "rgb", "map"); ``None`` for mlp.
-        polar_key: observation key holding a (rho, phi) goal, embedded as (rho, cos phi, sin phi)
-            and concatenated to the visual feature; ``None`` when absent.
+        polar_keys: observation keys holding (rho, phi) polar coordinates, each embedded as
+            (rho, cos phi, sin phi) and concatenated to the visual feature.
         vector_keys: further float observation keys concatenated as they are (mlp input).
         conv_widths: output channels of the encoder's conv layers, overriding the
             architecture's (same length); ``None`` keeps the paper's widths. Small presets narrow
             the convs to fit a CPU budget.
         feature_size: width of the encoder's final linear layer.
-        hidden_size: GRU width (ignored when not recurrent).
+        hidden_size: width of the recurrent core (ignored for ``core="none"``).
         mlp_layers: widths of the mlp encoder's linear layers.
-        recurrent: whether a GRU sits between encoder and heads.
+        core: the recurrent core between encoder and heads: "gru", "lstm" or "none"
+            (feed-forward).
         conv_impl: "auto", "lax", "patches", "hybrid", "s2d" or "s2d_pad" (see :class:`Conv2D`; same
             params).
         action_bias: initial bias of the actor's logits (one per action), i.e. the initial
@@ -80,13 +83,13 @@ class NetConfig:
     encoder: str
     num_actions: int
     image_key: str | None = None
-    polar_key: str | None = None
+    polar_keys: tuple[str, ...] = ()
     vector_keys: tuple[str, ...] = ()
     conv_widths: tuple[int, ...] | None = None
     feature_size: int = 512
     hidden_size: int = 512
     mlp_layers: tuple[int, ...] = (64, 64, 64)
-    recurrent: bool = True
+    core: str = "gru"
     conv_impl: str = "auto"
     action_bias: tuple[float, ...] | None = None
     compute_dtype: str = "float32"
@@ -97,6 +100,8 @@ class NetConfig:
             raise ValueError(f"unknown encoder {self.encoder!r}; choose from {sorted(ENCODERS)}")
         if ENCODERS[self.encoder] is not None and self.image_key is None:
             raise ValueError(f"encoder {self.encoder!r} needs an image_key")
+        if self.core not in CORES:
+            raise ValueError(f"unknown core {self.core!r}; choose from {CORES}")
         if self.num_actions < 1:
             raise ValueError("num_actions must be positive")
         if self.compute_dtype not in COMPUTE_DTYPES:
@@ -127,6 +132,13 @@ class NetConfig:
     @classmethod
     def from_dict(cls, d: dict) -> NetConfig:
         d = dict(d)
+        # Configs saved before ``core`` and ``polar_keys`` existed.
+        if "recurrent" in d:
+            d["core"] = "gru" if d.pop("recurrent") else "none"
+        if "polar_key" in d:
+            key = d.pop("polar_key")
+            d["polar_keys"] = () if key is None else (key,)
+        d["polar_keys"] = tuple(d.get("polar_keys", ()))
         d["vector_keys"] = tuple(d.get("vector_keys", ()))
         d["mlp_layers"] = tuple(d.get("mlp_layers", (64, 64, 64)))
         for key in ("conv_widths", "action_bias"):
@@ -343,7 +355,7 @@ class ActorCritic(nn.Module):
                                     COMPUTE_DTYPES[cfg.compute_dtype])
         else:
             self.mlp = MLPEncoder(cfg.mlp_layers, COMPUTE_DTYPES[cfg.compute_dtype])
-        if cfg.recurrent:
+        if cfg.core != "none":
             self.gru = nn.GRUCell(cfg.hidden_size)
         bias = cfg.action_bias or (0.0,) * cfg.num_actions
         self.actor = nn.Dense(
@@ -359,8 +371,8 @@ class ActorCritic(nn.Module):
         parts = []
         if ENCODERS[cfg.encoder] is not None:
             parts.append(self.conv(obs[cfg.image_key]))
-        if cfg.polar_key is not None:
-            parts.append(polar_embedding(obs[cfg.polar_key].astype(jnp.float32)))
+        for key in cfg.polar_keys:
+            parts.append(polar_embedding(obs[key].astype(jnp.float32)))
         for key in cfg.vector_keys:
             v = obs[key]
             v = v.astype(jnp.float32) / 255.0 if v.dtype == jnp.uint8 else v.astype(jnp.float32)
@@ -374,7 +386,7 @@ class ActorCritic(nn.Module):
         self, x: jax.Array, carry: jax.Array, start: jax.Array
     ) -> tuple[jax.Array, distrax.Categorical, jax.Array]:
         """Features f32[N, F] -> (carry, pi, value), resetting the carry where ``start``."""
-        if self.config.recurrent:
+        if self.config.core != "none":
             carry = jnp.where(start[:, None], jnp.zeros_like(carry), carry)
             carry, x = self.gru(carry, x)
         logits = self.actor(x)
@@ -388,7 +400,7 @@ class ActorCritic(nn.Module):
 
     def initial_carry(self, batch: int) -> jax.Array:
         """Zero recurrent state f32[batch, hidden_size] (width 1 when not recurrent)."""
-        width = self.config.hidden_size if self.config.recurrent else 1
+        width = self.config.hidden_size if self.config.core != "none" else 1
         return jnp.zeros((batch, width), jnp.float32)
 
 

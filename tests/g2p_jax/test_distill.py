@@ -46,7 +46,7 @@ def test_distilling_a_fixed_network_teacher_reaches_high_agreement():
     # A fixed (randomly initialised, never trained) grid-view network is the teacher; its
     # logits are scaled up so it has clear preferences to imitate.
     teacher_cfg = NetConfig(encoder="mlp", num_actions=4, vector_keys=("vec",), hidden_size=8,
-                            recurrent=False)
+                            core="none")
     teacher_net = ActorCritic(teacher_cfg)
     spec = env.observation_spec("grid", params)
     teacher_params = init_params(teacher_net, jax.random.PRNGKey(42), spec)

@@ -16,7 +16,7 @@ def _setup(num_episodes):
     task = PredatorPrey(dataclasses.replace(PRESETS["test"], num_eval_episodes=num_episodes))
     env = wrap_for_training(task, REWARD_STRUCTURES["shaped"])
     net = ActorCritic(NetConfig(encoder="mlp", num_actions=5, vector_keys=("vec",),
-                                mlp_layers=(8,), recurrent=False))
+                                mlp_layers=(8,), core="none"))
     params = init_params(net, jax.random.PRNGKey(0),
                          env.observation_spec("grid", env.default_params))
     return env, net, params

@@ -13,7 +13,7 @@ from g2p_jax.networks import ActorCritic, Conv2D, NetConfig, init_params
      ("nature_cnn", (96, 72, 1), jnp.uint8, 8), ("nature_cnn_k4", (84, 84, 3), jnp.uint8, 8)],
 )
 def test_actor_critic_shapes(encoder, shape, dtype, hidden):
-    cfg = NetConfig(encoder=encoder, num_actions=4, image_key="img", polar_key="goal",
+    cfg = NetConfig(encoder=encoder, num_actions=4, image_key="img", polar_keys=("goal",),
                     hidden_size=hidden, feature_size=32)
     net = ActorCritic(cfg)
     spec = {"img": jax.ShapeDtypeStruct((1,) + shape, dtype),
@@ -131,7 +131,7 @@ def test_bfloat16_compute_shares_params_and_stays_close_to_float32():
     """The same params run in bfloat16: the params tree is identical (float32), the features
     and heads come out float32, and the outputs differ from float32 only by bf16 rounding."""
     shape = (84, 84, 3)
-    base = NetConfig(encoder="nature_cnn_k4", num_actions=5, image_key="img", recurrent=False,
+    base = NetConfig(encoder="nature_cnn_k4", num_actions=5, image_key="img", core="none",
                      feature_size=32, conv_impl="lax")
     half = NetConfig(**{**base.to_dict(), "compute_dtype": "bfloat16"})
     spec = {"img": jax.ShapeDtypeStruct((1,) + shape, jnp.uint8)}

@@ -15,7 +15,7 @@ T, N = 4, 6  # 24 frames: divisible by 2, 3, 4, 6, 8, 12 and 24, not by 5
 
 
 def _setup(chunks: int, size: int = 36):
-    cfg = NetConfig(encoder="simple_cnn", num_actions=4, image_key="rgb", polar_key="goal",
+    cfg = NetConfig(encoder="simple_cnn", num_actions=4, image_key="rgb", polar_keys=("goal",),
                     hidden_size=16, feature_size=32, conv_widths=(8, 8, 8), conv_impl="lax",
                     encode_chunks=chunks)
     net = ActorCritic(cfg)

@@ -353,7 +353,7 @@ def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs
 
 DTYPES = ["float32", "bfloat16"]
 
-# Rates the cost section turns into the FLOP/s they would need: issue 3's targets.
+# Training rates the cost section turns into the FLOP/s they would need (env steps/s).
 TARGET_RATES = {"1M": 1_000_000, "200k": 200_000, "50M in 10 min": 50_000_000 / 600}
 
 

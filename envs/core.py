@@ -109,32 +109,68 @@ class RewardStructure(struct.PyTreeNode):
 
 
 class Env(Generic[State, Params]):
-    """Base class of every task. Subclasses set the class/instance fields and the four methods.
+    """Base class of every task: the hooks the library calls, each with its contract.
 
-    Fields (static Python values, never traced):
-        num_agents: size of the leading agent axis of actions, rewards and observations.
-        num_actions: number of discrete actions per agent.
-        view_names: the names accepted by :meth:`view`.
-        max_steps: the episode step limit T (time_frac = t / T).
+    Static fields (plain Python values on the env object, never traced):
+        num_agents: int >= 1; size of the leading agent axis of actions, rewards and views.
+        num_actions: int >= 1; discrete actions per agent, ``0 .. num_actions - 1``.
+        view_names: tuple of str; the names accepted by :meth:`view`.
+        max_steps: int >= 1; the episode step limit T (``time_frac = t / T``).
+        eval_block_size: *optional*, int or None (default None); evaluation runs the fixed
+            episodes in consecutive blocks of this many instead of all at once.
+
+    Required methods: :attr:`default_params`, :meth:`reset`, :meth:`step`, :meth:`view`
+    (:meth:`observation_spec` has a default computed from ``reset`` and ``view``).
+
+    Optional hooks, each with a ``has_*`` flag that callers test before use:
+
+    - fixed evaluation episodes, :meth:`reset_eval` and :meth:`num_eval_episodes`
+      (:attr:`has_eval_episodes`);
+    - the task's privileged expert, :meth:`oracle_action` (:attr:`has_oracle`).
+
+    A task without an optional hook simply does not define it: the flag is then False (it
+    checks whether the class overrides the base method) and calling the base method raises
+    ``NotImplementedError`` naming the task. A task that defines the method but cannot serve
+    it (say, an oracle only some configs have) sets the flag to False itself.
+
+    Every method is pure and jittable, takes the PRNG key as an argument (never stored in the
+    state) and jits nothing itself. :func:`g2p_envs.testing.check_env` checks these contracts.
     """
 
     num_agents: int = 1
     num_actions: int = 1
     view_names: tuple[str, ...] = ()
     max_steps: int = 1
+    eval_block_size: int | None = None
 
     @property
     def default_params(self) -> Params:
+        """The task's params pytree (static settings stay on the env object)."""
         raise NotImplementedError
 
     def reset(self, key: jax.Array, params: Params) -> tuple[State, TimeStep]:
-        """Start an episode. Returns the state and a TimeStep with zero rewards, not done."""
+        """Start an episode drawn with ``key``.
+
+        Returns the state and a TimeStep with zero ``reward_parts``, not done, ``time_frac``
+        0 and the same ``metrics`` keys that :meth:`step` reports.
+        """
         raise NotImplementedError
 
     def step(
         self, key: jax.Array, state: State, action: jax.Array, params: Params
     ) -> tuple[State, TimeStep]:
-        """Advance one step. ``action``: int32[num_agents]."""
+        """Advance one step.
+
+        Args:
+            key: the step's randomness (the same key gives the same result).
+            state: a state from :meth:`reset`, :meth:`reset_eval` or :meth:`step`.
+            action: int32[num_agents], each in ``[0, num_actions)``.
+
+        Returns:
+            The new state (same pytree structure, shapes and dtypes as ``state``) and its
+            TimeStep: ``reward_parts`` f32[num_agents] each, ``terminated``/``truncated``
+            bool[], ``time_frac`` f32[] in [0, 1], ``metrics`` f32[] each.
+        """
         raise NotImplementedError
 
     def view(self, name: str, state: State, params: Params) -> Obs:
@@ -147,7 +183,46 @@ class Env(Generic[State, Params]):
         state, _ = jax.eval_shape(self.reset, jax.random.key(0), params)
         return jax.eval_shape(lambda s: self.view(name, s, params), state)
 
+    # ------------------------------------------------------------ optional: fixed episodes
+    def reset_eval(
+        self, index: jax.Array, params: Params, split: str = "val"
+    ) -> tuple[State, TimeStep]:
+        """*Optional.* Fixed evaluation episode ``index`` of ``split``.
+
+        Args:
+            index: int32[] in ``[0, num_eval_episodes(split))``; may be traced (callers vmap
+                over it).
+            split: static name of the split (e.g. "val", "test").
+
+        Returns:
+            Like :meth:`reset` (same state structure), and the same ``index`` always gives
+            the same state: every routine is scored on exactly the same episodes.
+        """
+        raise NotImplementedError(f"{type(self).__name__} has no fixed evaluation episodes")
+
+    def num_eval_episodes(self, split: str = "val") -> int:
+        """*Optional* (with :meth:`reset_eval`). Number of fixed episodes of ``split``."""
+        raise NotImplementedError(f"{type(self).__name__} has no fixed evaluation episodes")
+
+    @property
+    def has_eval_episodes(self) -> bool:
+        """Whether :meth:`reset_eval` and :meth:`num_eval_episodes` are provided."""
+        return _overrides(self, "reset_eval") and _overrides(self, "num_eval_episodes")
+
+    # ------------------------------------------------------------ optional: expert
+    def oracle_action(self, state: State, params: Params) -> jax.Array:
+        """*Optional.* The task's privileged expert: int32[num_agents] in ``[0, num_actions)``
+        for ``state`` (it may read anything in the state, unlike a policy)."""
+        raise NotImplementedError(f"{type(self).__name__} has no oracle (has_oracle is False)")
+
+    @property
+    def has_oracle(self) -> bool:
+        """Whether :meth:`oracle_action` is provided."""
+        return _overrides(self, "oracle_action")
+
+    # ------------------------------------------------------------ helpers
     def check_view_name(self, name: str) -> None:
+        """Raises ``ValueError`` unless ``name`` is one of :attr:`view_names`."""
         if name not in self.view_names:
             raise ValueError(
                 f"{type(self).__name__} has no view {name!r}; views are {self.view_names}"
@@ -162,8 +237,19 @@ class Env(Generic[State, Params]):
         return state
 
 
+def _overrides(env: Env, name: str) -> bool:
+    """Whether ``type(env)`` defines ``name`` itself rather than inheriting :class:`Env`'s."""
+    return getattr(type(env), name) is not getattr(Env, name)
+
+
 class Wrapper(Env[State, Params]):
-    """Delegates everything to ``env``; wrapper states hold the inner state as ``env_state``."""
+    """Forwards every declared hook to ``env``; wrapper states hold the inner state as
+    ``env_state`` (a wrapper without state of its own overrides :meth:`inner_state`).
+
+    ``reset_eval`` is not forwarded by default (a wrapper with state of its own must wrap the
+    inner one); a wrapper provides it by overriding it, as :class:`EpisodeStats` and
+    :class:`AutoReset` do.
+    """
 
     def __init__(self, env: Env):
         self.env = env
@@ -171,30 +257,58 @@ class Wrapper(Env[State, Params]):
         self.num_actions = env.num_actions
         self.view_names = env.view_names
         self.max_steps = env.max_steps
+        self.eval_block_size = env.eval_block_size
+
+    def inner_state(self, state: Any) -> Any:
+        """The state of :attr:`env` inside this wrapper's ``state``."""
+        return state.env_state
 
     @property
     def default_params(self) -> Params:
         return self.env.default_params
 
     def view(self, name: str, state: Any, params: Params) -> Obs:
-        return self.env.view(name, state.env_state, params)
+        return self.env.view(name, self.inner_state(state), params)
+
+    def observation_spec(self, name: str, params: Params) -> dict[str, jax.ShapeDtypeStruct]:
+        return self.env.observation_spec(name, params)
+
+    def reset_eval(
+        self, index: jax.Array, params: Params, split: str = "val"
+    ) -> tuple[Any, TimeStep]:
+        raise NotImplementedError(f"{type(self).__name__} does not wrap reset_eval")
+
+    def num_eval_episodes(self, split: str = "val") -> int:
+        return self.env.num_eval_episodes(split)
+
+    @property
+    def has_eval_episodes(self) -> bool:
+        return self.env.has_eval_episodes and type(self).reset_eval is not Wrapper.reset_eval
+
+    def oracle_action(self, state: Any, params: Params) -> jax.Array:
+        return self.env.oracle_action(self.inner_state(state), params)
+
+    @property
+    def has_oracle(self) -> bool:
+        return self.env.has_oracle
 
     @property
     def unwrapped(self) -> Env:
         return self.env.unwrapped
 
     def unwrap_state(self, state: Any) -> Any:
-        return self.env.unwrap_state(state.env_state)
+        return self.env.unwrap_state(self.inner_state(state))
 
     def __getattr__(self, name: str) -> Any:
-        # Task-specific helpers (e.g. evaluation episodes) stay reachable through wrappers.
+        # The declared hooks above are forwarded explicitly; this keeps a task's own helpers
+        # (its config, scripted initial states, ...) reachable through wrappers.
         if name == "env":
             raise AttributeError(name)
         return getattr(self.env, name)
 
 
 class EpisodeStatsState(struct.PyTreeNode):
-    env_state: Any
+    env_state: Any  # the inner env's state
     episode_return: jax.Array  # f32[num_agents], under the wrapper's reward structure
     episode_length: jax.Array  # int32[]
 
@@ -202,22 +316,37 @@ class EpisodeStatsState(struct.PyTreeNode):
 class EpisodeStats(Wrapper):
     """Applies a reward structure and tracks the return and length of the running episode.
 
-    ``ts.reward`` becomes ``structure(ts)``; on the step that ends an episode ``ts.metrics`` gains
-    ``"return"`` (mean over agents of the episode's summed reward) and ``"length"`` (steps).
+    ``ts.reward`` becomes ``structure(ts)`` (f32[num_agents]) and ``ts.metrics`` gains, all f32[]
+    and running values of the episode so far (final on the step that ends it):
+
+    - ``"return"``: mean over agents of the episode's summed reward;
+    - ``"team_return"``: sum over agents of the episode's summed reward;
+    - ``"length"``: steps taken.
+
+    :meth:`reset_eval` starts a fixed evaluation episode exactly like :meth:`reset` starts a
+    random one, so evaluation runs on the wrapped env with the structure applied once.
     """
 
     def __init__(self, env: Env, structure: RewardStructure):
         super().__init__(env)
         self.structure = structure
 
-    def reset(self, key: jax.Array, params: Any) -> tuple[EpisodeStatsState, TimeStep]:
-        env_state, ts = self.env.reset(key, params)
+    def _start(self, env_state: Any, ts: TimeStep) -> tuple[EpisodeStatsState, TimeStep]:
         state = EpisodeStatsState(
             env_state, jnp.zeros((self.num_agents,), jnp.float32), jnp.zeros((), jnp.int32)
         )
         zero = jnp.zeros((), jnp.float32)
-        metrics = {**ts.metrics, "return": zero, "length": zero}
+        # The same keys as step's, so metrics keep one pytree structure over an episode.
+        metrics = {**ts.metrics, "return": zero, "team_return": zero, "length": zero}
         return state, ts.replace(reward=self.structure(ts), metrics=metrics)
+
+    def reset(self, key: jax.Array, params: Any) -> tuple[EpisodeStatsState, TimeStep]:
+        return self._start(*self.env.reset(key, params))
+
+    def reset_eval(
+        self, index: jax.Array, params: Any, split: str = "val"
+    ) -> tuple[EpisodeStatsState, TimeStep]:
+        return self._start(*self.env.reset_eval(index, params, split))
 
     def step(
         self, key: jax.Array, state: EpisodeStatsState, action: jax.Array, params: Any
@@ -229,6 +358,7 @@ class EpisodeStats(Wrapper):
         metrics = {
             **ts.metrics,
             "return": jnp.mean(episode_return),
+            "team_return": jnp.sum(episode_return),
             "length": episode_length.astype(jnp.float32),
         }
         new_state = EpisodeStatsState(env_state, episode_return, episode_length)
@@ -242,28 +372,38 @@ class AutoReset(Wrapper):
     describes the finished episode (its rewards, ``metrics`` and ``final_state``), so the final
     observation is ``env.view(name, ts.final_state, params)`` and the first observation of the
     next episode is ``env.view(name, state, params)``.
+
+    :meth:`reset_eval` starts a fixed episode; a later reset (after it ends) is a random one,
+    so evaluation reads each episode's metrics on the step that ends it.
     """
+
+    @staticmethod
+    def split_key(key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(key of the inner step, key of the reset that may follow it) for ``step(key, ...)``."""
+        key_step, key_reset = jax.random.split(key)
+        return key_step, key_reset
 
     def reset(self, key: jax.Array, params: Any) -> tuple[Any, TimeStep]:
         state, ts = self.env.reset(key, params)
         return state, ts.replace(final_state=state)
 
+    def reset_eval(self, index: jax.Array, params: Any, split: str = "val") -> tuple[Any, TimeStep]:
+        state, ts = self.env.reset_eval(index, params, split)
+        return state, ts.replace(final_state=state)
+
     def step(
         self, key: jax.Array, state: Any, action: jax.Array, params: Any
     ) -> tuple[Any, TimeStep]:
-        key_step, key_reset = jax.random.split(key)
+        key_step, key_reset = self.split_key(key)
         stepped, ts = self.env.step(key_step, state, action, params)
         fresh, _ = self.env.reset(key_reset, params)
         done = ts.done
         next_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), fresh, stepped)
         return next_state, ts.replace(final_state=stepped)
 
-    # AutoReset adds no state of its own.
-    def view(self, name: str, state: Any, params: Any) -> Obs:
-        return self.env.view(name, state, params)
-
-    def unwrap_state(self, state: Any) -> Any:
-        return self.env.unwrap_state(state)
+    def inner_state(self, state: Any) -> Any:
+        # AutoReset adds no state of its own.
+        return state
 
 
 def wrap_for_training(env: Env, structure: RewardStructure) -> Env:

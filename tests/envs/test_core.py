@@ -1,17 +1,20 @@
 """The env protocol's contract, pinned on the toy task (its dynamics are known exactly)."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from toy_env import Toy
+from toy_env import REWARD, Toy
 
 from g2p_envs.core import (
     AutoReset,
+    Env,
     EpisodeStats,
     RewardParts,
     RewardStructure,
     TimeStep,
+    Wrapper,
     wrap_for_training,
 )
 
@@ -79,7 +82,32 @@ def test_episode_stats_accumulate_per_agent_return():
         action = right.at[1].set((right[1] + 1) % 3)  # agent 0 always right, agent 1 never
         state, ts = wrapped.step(jax.random.PRNGKey(i), state, action, params)
     np.testing.assert_array_equal(state.episode_return, [4.0, 0.0])
-    np.testing.assert_allclose(float(ts.metrics["return"]), 2.0)
+    np.testing.assert_allclose(float(ts.metrics["return"]), 2.0)  # mean over agents
+    np.testing.assert_allclose(float(ts.metrics["team_return"]), 4.0)  # sum over agents
+
+
+def test_episode_stats_wrap_fixed_episodes_like_random_ones():
+    env = Toy(num_actions=3, num_agents=2, length=4)
+    params = env.default_params
+    wrapped = wrap_for_training(env, RewardStructure(1.0, name="terminal"))
+    state, ts = wrapped.reset_eval(jnp.asarray(5, jnp.int32), params, "val")
+    inner, inner_ts = env.reset_eval(jnp.asarray(5, jnp.int32), params, "val")
+    chex.assert_trees_all_equal(wrapped.unwrap_state(state), inner)
+    assert int(state.episode_length) == 0 and float(state.episode_return.sum()) == 0.0
+    # Same structure, shapes and dtypes as a random episode's, and the same metric keys.
+    rand_state, rand_ts = wrapped.reset(jax.random.PRNGKey(0), params)
+    chex.assert_trees_all_equal_shapes_and_dtypes(state, rand_state)
+    assert set(ts.metrics) == set(rand_ts.metrics) == {*inner_ts.metrics, "return",
+                                                       "team_return", "length"}
+    chex.assert_trees_all_equal(ts.final_state, state)
+
+
+class _NoHooks(Toy):
+    """A task with neither fixed episodes nor an oracle."""
+
+    reset_eval = Env.reset_eval
+    num_eval_episodes = Env.num_eval_episodes
+    oracle_action = Env.oracle_action
 
 
 def test_unknown_view_is_a_clear_error():
@@ -95,5 +123,27 @@ def test_wrappers_delegate_static_fields_and_task_helpers():
     assert (wrapped.num_actions, wrapped.num_agents, wrapped.max_steps) == (5, 3, 7)
     assert wrapped.unwrapped is env
     assert wrapped.num_eval_episodes("val") == 64
+    assert wrapped.has_eval_episodes and wrapped.has_oracle and wrapped.eval_block_size is None
     spec = wrapped.observation_spec("pixels", env.default_params)
     assert spec["img"].shape == (3, 12, 12, 1) and spec["img"].dtype == jnp.uint8
+    # The oracle reads the inner state through both wrappers.
+    state, _ = wrapped.reset(jax.random.PRNGKey(0), env.default_params)
+    np.testing.assert_array_equal(wrapped.oracle_action(state, env.default_params),
+                                  env.oracle_action(state.env_state, env.default_params))
+
+
+def test_optional_hooks_are_flagged_and_forwarded():
+    bare = _NoHooks()
+    wrapped = wrap_for_training(bare, RewardStructure())
+    assert not bare.has_oracle and not wrapped.has_oracle
+    assert not bare.has_eval_episodes and not wrapped.has_eval_episodes
+    state, _ = wrapped.reset(jax.random.PRNGKey(0), bare.default_params)
+    with pytest.raises(NotImplementedError, match="_NoHooks has no oracle"):
+        wrapped.oracle_action(state, bare.default_params)
+    with pytest.raises(NotImplementedError, match="_NoHooks has no fixed evaluation"):
+        wrapped.num_eval_episodes("val")
+    # A wrapper that does not wrap reset_eval does not claim fixed episodes.
+    assert not Wrapper(Toy()).has_eval_episodes and EpisodeStats(Toy(), REWARD).has_eval_episodes
+    # eval_block_size is declared on Env, so wrappers must copy it rather than inherit None.
+    blocked = type("Blocked", (Toy,), {"eval_block_size": 16})()
+    assert wrap_for_training(blocked, RewardStructure()).eval_block_size == 16

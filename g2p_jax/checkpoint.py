@@ -24,7 +24,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from g2p_jax.networks import ActorCritic, NetConfig
+from g2p_jax.networks import Carry, NetConfig, Policy, initial_carry, make_policy
 
 
 def _manager(directory: str, max_to_keep: int | None = 2) -> ocp.CheckpointManager:
@@ -120,10 +120,12 @@ def restore(directory: str, target: Any, step: int | None = None) -> tuple[Any, 
 
 
 @dataclasses.dataclass(frozen=True)
-class Policy:
+class LoadedPolicy:
     """A frozen policy: network config, params and the view it reads.
 
-    ``apply(obs[N, ...], carry f32[N, H], start bool[N]) -> (carry, pi, value)``.
+    ``apply(obs, carry, start) -> (carry, pi, value)`` with the rows of the policy's kind (one
+    per agent, ``obs`` leaves ``[N, ...]``; or one per environment for a joint policy,
+    ``[B, A, ...]``); ``pi`` is a distrax distribution over actions.
     """
 
     net: NetConfig
@@ -132,24 +134,25 @@ class Policy:
     config: dict
 
     @property
-    def network(self) -> ActorCritic:
-        return ActorCritic(self.net)
+    def network(self) -> Policy:
+        return make_policy(self.net)
 
-    def apply(self, obs: dict, carry: jax.Array, start: jax.Array):
+    def apply(self, obs: dict, carry: Carry, start: jax.Array):
         return self.network.apply(self.params, obs, carry, start)
 
-    def initial_carry(self, batch: int) -> jax.Array:
-        return self.network.initial_carry(batch)
+    def initial_carry(self, num_envs: int, num_agents: int = 1) -> Carry:
+        """Zero recurrent state for ``num_envs`` environments of ``num_agents`` agents."""
+        return initial_carry(self.network, num_envs, num_agents)
 
 
-def load_policy(path: str, step: int | None = None) -> Policy:
+def load_policy(path: str, step: int | None = None) -> LoadedPolicy:
     """Load the learner of a run directory (or of its ``checkpoints/`` folder) as a frozen
     :class:`Policy`; the latest checkpoint unless ``step`` is given."""
     _, restored = _restore_policy(path, step)
     config = restored["config"]
     params = jax.tree.map(np.asarray, restored["policy"])
     net = NetConfig.from_dict(config["net"])
-    return Policy(net=net, params=params, view=config["view"], config=config)
+    return LoadedPolicy(net=net, params=params, view=config["view"], config=config)
 
 
 def main(argv: list[str] | None = None) -> None:

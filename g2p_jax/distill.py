@@ -14,7 +14,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from g2p_jax.networks import ActorCritic
+from g2p_jax.networks import Policy, flat_distribution
 from g2p_jax.rollout import unroll
 
 
@@ -72,15 +72,18 @@ def cross_entropy(target_probs: jax.Array, logits: jax.Array) -> jax.Array:
     return -(target_probs * jax.nn.log_softmax(logits)).sum(-1)
 
 
-def distill_loss_fn(network: ActorCritic):
-    """The GridToPix loss over a minibatch ``(carry0, transitions)`` (targets stored in the
-    transitions by the rollout)."""
+def distill_loss_fn(network: Policy):
+    """The GridToPix loss over a minibatch ``(carry0, transitions)``: the cross-entropy from
+    the teacher's action distribution (its probabilities, stored by the rollout as
+    ``target`` f32[T, n, M]) to the student's, over the student's flat support (M actions per
+    agent, or the ``n ** A`` joint actions of a joint policy)."""
 
     def loss_fn(params, minibatch):
         carry0, tr = minibatch
         pi, _ = unroll(network, params, tr.obs, tr.start, carry0)
-        ce = cross_entropy(tr.target, pi.logits).mean()
-        agree = (pi.logits.argmax(-1) == tr.target.argmax(-1)).astype(jnp.float32).mean()
+        student = flat_distribution(pi)
+        ce = cross_entropy(tr.target, student.logits).mean()
+        agree = (student.mode() == tr.target.argmax(-1)).astype(jnp.float32).mean()
         return ce, {"il_loss": ce, "agreement": agree, "entropy": pi.entropy().mean()}
 
     return loss_fn

@@ -8,21 +8,32 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from g2p_envs.core import Env
-from g2p_jax.rollout import ApplyFn, agent_start, batched_view, unfold_agents
+from g2p_envs.core import AutoReset, Env
+from g2p_jax.networks import Policy, initial_carry
+from g2p_jax.rollout import env_view, rows_of
+
+
+def scoring_env(env: Env) -> Env:
+    """The env that evaluation steps: ``env`` without its outer :class:`AutoReset` (an episode
+    is scored once, on the step that ends it), keeping :class:`EpisodeStats` where it is, so
+    the reward structure is applied once, by the wrapper, and its ``return``/``length``
+    metrics are scored with the task's own."""
+    return env.env if isinstance(env, AutoReset) else env
 
 
 def make_evaluate(
-    env: Env, view: str, apply_fn: ApplyFn, carry_size: int, split: str = "val",
+    env: Env, view: str, network: Policy, split: str = "val",
     deterministic: bool = False, block_size: int | None = None,
 ):
     """Builds ``evaluate(params, env_params, key) -> dict of f32[num_episodes] metrics``.
 
-    ``env`` is the bare task (``env.unwrapped`` is taken); it must provide
-    ``num_eval_episodes(split)`` and ``reset_eval(index, params, split)``. All episodes run in
-    parallel until each has ended (a ``while_loop``, so a policy that stops early costs little);
-    each episode's metrics are those of the step that ended it. Actions are sampled (habitat's
-    default) unless ``deterministic``.
+    ``env`` is the env as trained (e.g. ``wrap_for_training(task, structure)``; see
+    :func:`scoring_env`); it must provide ``num_eval_episodes(split)`` and
+    ``reset_eval(index, params, split)``. ``network`` is the policy module, applied with the
+    ``params`` given to ``evaluate``. All episodes run in parallel until each has ended (a
+    ``while_loop``, so a policy that stops early costs little); each episode's metrics are
+    those of the step that ended it. Actions are sampled (habitat's default) unless
+    ``deterministic`` (the distribution's mode).
 
     ``block_size`` (default: the task's ``eval_block_size``, else all at once) runs the episodes
     in consecutive blocks of that many, one after another (``lax.map``), block ``b`` with key
@@ -30,11 +41,12 @@ def make_evaluate(
     episodes inside the episode loop deadlocked in most runs (every thread idle), blocks of 64
     in none.
     """
-    env = env.unwrapped
+    env = scoring_env(env)
     num = env.num_eval_episodes(split)
     num_agents = env.num_agents
+    rows = rows_of(network, env)
     step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
-    block_size = block_size or getattr(env, "eval_block_size", None) or num
+    block_size = block_size or getattr(env.unwrapped, "eval_block_size", None) or num
     if block_size < 1:
         raise ValueError(f"block_size must be positive, not {block_size}")
     num_blocks = -(-num // block_size)
@@ -42,7 +54,7 @@ def make_evaluate(
     def episodes(params: Any, env_params: Any, index: jax.Array, key: jax.Array):
         n = index.shape[0]
         state, ts = jax.vmap(env.reset_eval, in_axes=(0, None, None))(index, env_params, split)
-        carry = jnp.zeros((n * num_agents, carry_size), jnp.float32)
+        carry = initial_carry(network, n, num_agents)
         finished = jnp.zeros((n,), bool)
         metrics = jax.tree.map(jnp.zeros_like, ts.metrics)
 
@@ -53,13 +65,12 @@ def make_evaluate(
         def body(loop):
             t, state, carry, finished, metrics, key = loop
             key, key_act, key_step = jax.random.split(key, 3)
-            obs = batched_view(env, view, state, env_params)
-            start = agent_start(jnp.full((n,), t == 0), num_agents)
-            carry, pi, _ = apply_fn(params, obs, carry, start)
+            obs = rows.obs(env_view(env, view, state, env_params))
+            start = rows.start(jnp.full((n,), t == 0))
+            carry, pi, _ = network.apply(params, obs, carry, start)
             action = pi.mode() if deterministic else pi.sample(seed=key_act)
             state, ts = step(
-                jax.random.split(key_step, n), state, unfold_agents(action, num_agents),
-                env_params,
+                jax.random.split(key_step, n), state, rows.env_action(action), env_params,
             )
             new = jnp.logical_and(ts.done, ~finished)
             metrics = jax.tree.map(lambda m, v: jnp.where(new, v, m), metrics, ts.metrics)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Sequence
+from typing import Any
 
 import distrax
 import flax.linen as nn
@@ -78,6 +79,11 @@ class NetConfig:
             backward pass, so the gradient holds one chunk's conv activations at a time instead
             of all of them; the same result for about one more encoder forward per gradient.
             1 encodes all frames in one batch.
+        joint: the policy is one distribution over the joint actions of all agents of an
+            environment (:class:`JointActorCritic`) rather than one per agent with shared
+            parameters (:class:`ActorCritic`).
+        mixture_components: for a joint policy, the number of products of per-agent marginals
+            it mixes (1: independent marginals).
     """
 
     encoder: str
@@ -94,6 +100,8 @@ class NetConfig:
     action_bias: tuple[float, ...] | None = None
     compute_dtype: str = "float32"
     encode_chunks: int = 1
+    joint: bool = False
+    mixture_components: int = 1
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -107,6 +115,8 @@ class NetConfig:
         if self.compute_dtype not in COMPUTE_DTYPES:
             raise ValueError(f"compute_dtype {self.compute_dtype!r}: choose from "
                              f"{sorted(COMPUTE_DTYPES)}")
+        if self.mixture_components < 1:
+            raise ValueError(f"mixture_components must be >= 1, got {self.mixture_components}")
         if self.encode_chunks < 1:
             raise ValueError(f"encode_chunks must be >= 1, got {self.encode_chunks}")
         if self.action_bias is not None and len(self.action_bias) != self.num_actions:
@@ -331,17 +341,89 @@ def polar_embedding(goal: jax.Array) -> jax.Array:
     return jnp.concatenate([rho, jnp.cos(phi), jnp.sin(phi)], axis=-1)
 
 
-class ActorCritic(nn.Module):
-    """Encoder -> (GRU) -> linear actor and critic.
+Carry = Any  # a recurrent state: a pytree of arrays with leading row axis [N, ...]
 
-    ``__call__(obs, carry, start)``:
-        obs: dict of ``[N, ...]`` arrays; carry: f32[N, hidden_size]; start: bool[N], True where
-        ``obs`` is the first observation of an episode (the carry is zeroed there first).
-    Returns ``(carry f32[N, hidden], pi: distrax.Categorical over num_actions, value f32[N])``.
 
-    ``__call__`` is ``recur(encode(obs), carry, start)``; the two halves are separate methods so
-    that a loss over a stored sequence encodes all T * N observations in one batched call and
-    scans only the cheap recurrent part (on CPU a conv inside a scan is several times slower).
+def reset_carry(carry: Carry, start: jax.Array) -> Carry:
+    """``carry`` with the rows where ``start`` (bool[N]) zeroed; leaves are ``[N, ...]``."""
+    return jax.tree.map(
+        lambda c: jnp.where(start.reshape(start.shape + (1,) * (c.ndim - start.ndim)),
+                            jnp.zeros_like(c), c),
+        carry,
+    )
+
+
+class JointCategorical(distrax.Distribution):
+    """A categorical distribution over the joint actions of ``A`` agents with ``n`` actions
+    each: batch shape ``[...]``, events int32[..., A].
+
+    It is parameterised by the log-probabilities (or probabilities) of the ``n ** A`` joint
+    actions, f32[..., n ** A], joint index ``sum_a x_a * n ** (A - 1 - a)`` (agent 0 most
+    significant). :attr:`flat` is the same distribution over joint indices, which is what
+    cross-entropies, KLs and teacher targets compare.
+    """
+
+    def __init__(self, num_agents: int, num_actions: int, logits: jax.Array | None = None,
+                 probs: jax.Array | None = None):
+        super().__init__()
+        self.num_agents = num_agents
+        self.num_actions = num_actions
+        self.flat = distrax.Categorical(logits=logits, probs=probs)
+
+    @property
+    def event_shape(self) -> tuple[int, ...]:
+        return (self.num_agents,)
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return self.flat.batch_shape
+
+    def encode(self, actions: jax.Array) -> jax.Array:
+        """int32[..., A] per-agent actions -> int32[...] joint indices."""
+        weights = self.num_actions ** jnp.arange(self.num_agents - 1, -1, -1)
+        return (actions * weights).sum(-1).astype(jnp.int32)
+
+    def decode(self, index: jax.Array) -> jax.Array:
+        """int32[...] joint indices -> int32[..., A] per-agent actions."""
+        weights = self.num_actions ** jnp.arange(self.num_agents - 1, -1, -1)
+        return ((index[..., None] // weights) % self.num_actions).astype(jnp.int32)
+
+    def _sample_n(self, key: jax.Array, n: int) -> jax.Array:
+        return self.decode(self.flat.sample(seed=key, sample_shape=n))
+
+    def log_prob(self, value: jax.Array) -> jax.Array:
+        return self.flat.log_prob(self.encode(value))
+
+    def entropy(self) -> jax.Array:
+        return self.flat.entropy()
+
+    def mode(self) -> jax.Array:
+        return self.decode(self.flat.mode())
+
+    def marginals(self) -> jax.Array:
+        """f32[..., A, n]: each agent's marginal action probabilities."""
+        probs = self.flat.probs.reshape(
+            self.flat.probs.shape[:-1] + (self.num_actions,) * self.num_agents)
+        lead = probs.ndim - self.num_agents
+        return jnp.stack([
+            probs.sum(tuple(lead + b for b in range(self.num_agents) if b != a))
+            for a in range(self.num_agents)
+        ], axis=-2)
+
+
+def flat_distribution(pi: distrax.Distribution) -> distrax.Categorical:
+    """``pi`` as a categorical over one flat index per row: itself for a per-agent
+    :class:`distrax.Categorical`, :attr:`JointCategorical.flat` for a joint one. Teacher
+    targets, cross-entropies and agreement compare these."""
+    return pi.flat if isinstance(pi, JointCategorical) else pi
+
+
+class _Trunk(nn.Module):
+    """The encoder and recurrent core that every policy shares.
+
+    ``features(obs)``: dict of ``[N, ...]`` -> f32[N, F]; ``core(x, carry, start)``: f32[N, F],
+    carry, bool[N] -> (carry, f32[N, H]) with the carry zeroed where ``start`` first (the
+    identity for ``core="none"``).
     """
 
     config: NetConfig
@@ -355,18 +437,12 @@ class ActorCritic(nn.Module):
                                     COMPUTE_DTYPES[cfg.compute_dtype])
         else:
             self.mlp = MLPEncoder(cfg.mlp_layers, COMPUTE_DTYPES[cfg.compute_dtype])
-        if cfg.core != "none":
+        if cfg.core == "gru":
             self.gru = nn.GRUCell(cfg.hidden_size)
-        bias = cfg.action_bias or (0.0,) * cfg.num_actions
-        self.actor = nn.Dense(
-            cfg.num_actions,
-            kernel_init=nn.initializers.orthogonal(0.01),
-            bias_init=lambda *_: jnp.asarray(bias, jnp.float32),
-        )
-        self.critic = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))
+        elif cfg.core == "lstm":
+            self.lstm = nn.OptimizedLSTMCell(cfg.hidden_size)
 
-    def encode(self, obs: dict[str, jax.Array]) -> jax.Array:
-        """Observation dict ``[N, ...]`` -> features f32[N, F]."""
+    def features(self, obs: dict[str, jax.Array]) -> jax.Array:
         cfg = self.config
         parts = []
         if ENCODERS[cfg.encoder] is not None:
@@ -382,33 +458,179 @@ class ActorCritic(nn.Module):
             x = self.mlp(x)
         return x
 
+    def core(self, x: jax.Array, carry: Carry, start: jax.Array) -> tuple[Carry, jax.Array]:
+        if self.config.core == "none":
+            return carry, x
+        cell = self.gru if self.config.core == "gru" else self.lstm
+        return cell(reset_carry(carry, start), x)
+
+    def initial_carry(self, batch: int) -> Carry:
+        """Zero recurrent state for ``batch`` rows: f32[batch, H] (GRU), a pair of them
+        ``(c, h)`` (LSTM), or f32[batch, 1] (no core: a placeholder)."""
+        cfg = self.config
+        if cfg.core == "none":
+            return jnp.zeros((batch, 1), jnp.float32)
+        zeros = jnp.zeros((batch, cfg.hidden_size), jnp.float32)
+        return (zeros, zeros) if cfg.core == "lstm" else zeros
+
+    def _actor_bias(self, repeats: int = 1):
+        bias = self.config.action_bias or (0.0,) * self.config.num_actions
+        return lambda *_: jnp.tile(jnp.asarray(bias, jnp.float32), repeats)
+
+
+class ActorCritic(_Trunk):
+    """A policy shared over agents: encoder -> recurrent core -> linear actor and critic, one
+    row per (environment, agent).
+
+    ``__call__(obs, carry, start)``:
+        obs: dict of ``[N, ...]`` arrays (``N = B * A``: agents folded into the batch, which is
+        what parameter sharing means); carry: pytree of ``[N, ...]`` (:meth:`initial_carry`);
+        start: bool[N], True where ``obs`` is the first observation of an episode (the carry
+        is zeroed there first).
+    Returns ``(carry, pi: distrax.Categorical over num_actions with batch [N], value f32[N])``.
+
+    ``__call__`` is ``recur(encode(obs), carry, start)``; the two halves are separate methods so
+    that a loss over a stored sequence encodes all T * N observations in one batched call and
+    scans only the cheap recurrent part (on CPU a conv inside a scan is several times slower).
+    """
+
+    joint = False
+
+    def setup(self) -> None:
+        super().setup()
+        self.actor = nn.Dense(
+            self.config.num_actions,
+            kernel_init=nn.initializers.orthogonal(0.01),
+            bias_init=self._actor_bias(),
+        )
+        self.critic = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))
+
+    def encode(self, obs: dict[str, jax.Array]) -> jax.Array:
+        """Observation dict ``[N, ...]`` -> features f32[N, F]."""
+        return self.features(obs)
+
     def recur(
-        self, x: jax.Array, carry: jax.Array, start: jax.Array
-    ) -> tuple[jax.Array, distrax.Categorical, jax.Array]:
+        self, x: jax.Array, carry: Carry, start: jax.Array
+    ) -> tuple[Carry, distrax.Categorical, jax.Array]:
         """Features f32[N, F] -> (carry, pi, value), resetting the carry where ``start``."""
-        if self.config.core != "none":
-            carry = jnp.where(start[:, None], jnp.zeros_like(carry), carry)
-            carry, x = self.gru(carry, x)
+        carry, x = self.core(x, carry, start)
         logits = self.actor(x)
         value = self.critic(x)
         return carry, distrax.Categorical(logits=logits), value[:, 0]
 
     def __call__(
-        self, obs: dict[str, jax.Array], carry: jax.Array, start: jax.Array
-    ) -> tuple[jax.Array, distrax.Categorical, jax.Array]:
+        self, obs: dict[str, jax.Array], carry: Carry, start: jax.Array
+    ) -> tuple[Carry, distrax.Categorical, jax.Array]:
         return self.recur(self.encode(obs), carry, start)
 
-    def initial_carry(self, batch: int) -> jax.Array:
-        """Zero recurrent state f32[batch, hidden_size] (width 1 when not recurrent)."""
-        width = self.config.hidden_size if self.config.core != "none" else 1
-        return jnp.zeros((batch, width), jnp.float32)
+
+class JointActorCritic(_Trunk):
+    """A policy over the joint actions of all ``A`` agents of an environment, one row per
+    environment: the per-agent encoder and recurrent core (shared parameters, plus a one-hot
+    agent id), one round of communication (each agent's state with the mean of all agents'),
+    and an actor that is a mixture of ``K = mixture_components`` products of per-agent
+    marginals (cordial-sync's SYNC: one component is picked with shared randomness, then each
+    agent samples from its own marginal), with mixture weights from all agents' states. With
+    ``K = 1`` it is a product of independent marginals. The critic is per agent.
+
+    ``__call__(obs, carry, start)``:
+        obs: dict of ``[B, A, ...]``; carry: pytree of ``[B, A, ...]``
+        (``initial_carry(B * A)`` reshaped: see :meth:`initial_carry`); start: bool[B].
+    Returns ``(carry, pi: JointCategorical with batch [B] and events int32[B, A],
+    value f32[B, A])``. The joint support has ``num_actions ** A`` entries.
+    """
+
+    joint = True
+
+    def setup(self) -> None:
+        super().setup()
+        cfg = self.config
+        k = cfg.mixture_components
+        width = cfg.hidden_size if cfg.core != "none" else None
+        self.comm = nn.Dense(width or 64)
+        self.components = nn.Dense(
+            k * cfg.num_actions, kernel_init=nn.initializers.orthogonal(0.01),
+            bias_init=self._actor_bias(k),
+        )
+        self.mixture = nn.Dense(k, kernel_init=nn.initializers.orthogonal(0.01))
+        self.critic = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))
+
+    def encode(self, obs: dict[str, jax.Array]) -> jax.Array:
+        """Observation dict ``[B, A, ...]`` -> features f32[B, A, F + A] (the encoder's
+        features of every agent, with its one-hot id)."""
+        b, a = jax.tree.leaves(obs)[0].shape[:2]
+        x = self.features(jax.tree.map(lambda v: v.reshape((b * a,) + v.shape[2:]), obs))
+        x = x.reshape((b, a) + x.shape[1:])
+        ids = jnp.broadcast_to(jnp.eye(a, dtype=x.dtype), (b, a, a))
+        return jnp.concatenate([x, ids], axis=-1)
+
+    def recur(
+        self, x: jax.Array, carry: Carry, start: jax.Array
+    ) -> tuple[Carry, JointCategorical, jax.Array]:
+        """Features f32[B, A, F'] -> (carry, pi, value f32[B, A])."""
+        b, a = x.shape[:2]
+        n, k = self.config.num_actions, self.config.mixture_components
+        rows = lambda t: t.reshape((b * a,) + t.shape[2:])  # noqa: E731
+        carry, h = self.core(rows(x), jax.tree.map(rows, carry), jnp.repeat(start, a))
+        carry = jax.tree.map(lambda c: c.reshape((b, a) + c.shape[1:]), carry)
+        h = h.reshape((b, a) + h.shape[1:])
+        heard = jnp.broadcast_to(h.mean(axis=1, keepdims=True), h.shape)
+        z = nn.relu(self.comm(jnp.concatenate([h, heard], axis=-1)))  # [B, A, H]
+        comp = jax.nn.log_softmax(self.components(z).reshape(b, a, k, n))  # [B, A, K, n]
+        log_w = jax.nn.log_softmax(self.mixture(z.reshape(b, -1)))  # [B, K]
+        # log p(x) = logsumexp_k [log w_k + sum_a log p_ak(x_a)] over the n ** A joint actions.
+        joint = log_w.reshape((b, k) + (1,) * a)
+        for i in range(a):
+            shape = [b, k] + [1] * a
+            shape[2 + i] = n
+            joint = joint + comp[:, i].reshape(shape)
+        logits = jax.nn.logsumexp(joint, axis=1).reshape(b, n**a)
+        value = self.critic(z)[..., 0]
+        return carry, JointCategorical(a, n, logits=logits), value
+
+    def __call__(
+        self, obs: dict[str, jax.Array], carry: Carry, start: jax.Array
+    ) -> tuple[Carry, JointCategorical, jax.Array]:
+        return self.recur(self.encode(obs), carry, start)
+
+    def initial_carry(self, batch: int, num_agents: int = 1) -> Carry:
+        """Zero recurrent state for ``batch`` environments of ``num_agents`` agents: leaves
+        ``[batch, num_agents, ...]``."""
+        flat = super().initial_carry(batch * num_agents)
+        return jax.tree.map(lambda c: c.reshape((batch, num_agents) + c.shape[1:]), flat)
+
+
+Policy = ActorCritic | JointActorCritic
+
+
+def make_policy(config: NetConfig) -> Policy:
+    """The policy module a :class:`NetConfig` describes: :class:`JointActorCritic` when
+    ``config.joint``, else :class:`ActorCritic`."""
+    return JointActorCritic(config) if config.joint else ActorCritic(config)
+
+
+def policy_rows(policy: Policy, num_envs: int, num_agents: int) -> int:
+    """Rows of ``policy``'s batch for ``num_envs`` environments: one per environment for a
+    joint policy, one per (environment, agent) otherwise."""
+    return num_envs if policy.joint else num_envs * num_agents
+
+
+def initial_carry(policy: Policy, num_envs: int, num_agents: int) -> Carry:
+    """``policy``'s zero recurrent state for ``num_envs`` environments (rows as
+    :func:`policy_rows`)."""
+    if policy.joint:
+        return policy.initial_carry(num_envs, num_agents)
+    return policy.initial_carry(num_envs * num_agents)
 
 
 def init_params(
-    network: ActorCritic, key: jax.Array, obs_spec: dict[str, jax.ShapeDtypeStruct]
+    network: Policy, key: jax.Array, obs_spec: dict[str, jax.ShapeDtypeStruct]
 ) -> dict:
-    """Initialise parameters from an observation spec with leaves ``[num_agents, ...]``."""
+    """Initialise parameters from one environment's observation spec (leaves
+    ``[num_agents, ...]``)."""
     dummy = {k: jnp.zeros(v.shape, v.dtype) for k, v in obs_spec.items()}
-    n = next(iter(dummy.values())).shape[0]
-    carry = network.initial_carry(n)
-    return network.init(key, dummy, carry, jnp.ones((n,), bool))
+    a = next(iter(dummy.values())).shape[0]
+    if network.joint:
+        dummy = jax.tree.map(lambda v: v[None], dummy)
+    n = policy_rows(network, 1, a)
+    return network.init(key, dummy, initial_carry(network, 1, a), jnp.ones((n,), bool))

@@ -9,7 +9,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from g2p_jax.networks import ActorCritic
+from g2p_jax.networks import Policy
 from g2p_jax.rollout import Transition, unroll
 
 
@@ -53,9 +53,9 @@ def gae(
 ) -> tuple[jax.Array, jax.Array]:
     """Generalised advantage estimation.
 
-    reward, value: f32[T, n]; done: bool[T, n] (episode ended after step t, so no bootstrap
-    across it; truncation is treated as termination, as in habitat-lab); last_value: f32[n].
-    Returns (advantages, returns), both f32[T, n].
+    reward, value: f32[T, n, ...]; done: bool[T, n, ...] (episode ended after step t, so no
+    bootstrap across it; truncation is treated as termination, as in habitat-lab); last_value:
+    f32[n, ...]. Returns (advantages, returns), both f32[T, n, ...].
     """
     not_done = 1.0 - done.astype(jnp.float32)
 
@@ -72,17 +72,23 @@ def gae(
     return adv, adv + value
 
 
-def ppo_loss_fn(network: ActorCritic, cfg: PPOConfig, clip: jax.Array):
-    """The clipped PPO objective over a minibatch ``(carry0, (transitions, adv, returns))``."""
+def ppo_loss_fn(network: Policy, cfg: PPOConfig, clip: jax.Array):
+    """The clipped PPO objective over a minibatch ``(carry0, (transitions, adv, returns))``:
+    ``adv`` and ``returns`` have the shape of the values (f32[T, n], or f32[T, n, A] for a
+    joint policy), the policy terms go through the distribution's ``log_prob`` and
+    ``entropy``."""
 
     def loss_fn(params, minibatch):
         carry0, (tr, adv, returns) = minibatch
         pi, value = unroll(network, params, tr.obs, tr.start, carry0)
         log_prob = pi.log_prob(tr.action)
-        ratio = jnp.exp(log_prob - tr.log_prob)
+        ratio = jnp.exp(log_prob - tr.log_prob)  # f32[T, n]
         if cfg.normalize_advantage:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        surrogate = jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - clip, 1.0 + clip) * adv)
+        # A joint policy has one ratio per row and an advantage per agent ([T, n, A]): each
+        # agent's return weighs the joint action that the agents took together.
+        r = ratio.reshape(ratio.shape + (1,) * (adv.ndim - ratio.ndim))
+        surrogate = jnp.minimum(r * adv, jnp.clip(r, 1.0 - clip, 1.0 + clip) * adv)
         policy_loss = -surrogate.mean()
         value_clipped = tr.value + jnp.clip(value - tr.value, -clip, clip)
         value_loss = 0.5 * jnp.maximum(

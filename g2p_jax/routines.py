@@ -4,8 +4,10 @@
 - ``directpix``: PPO on the ``pixels`` view (DirectPix).
 - ``gridtopix``: GridToPix distillation of a frozen grid teacher into a pixel student with DAgger.
 - ``gridtopix_then_directpix``: GridToPix for the first ``il_frac`` of the budget, then PPO.
-- ``shortest_path_il``: PointNav's extra baseline: the same distillation with the task's
-  shortest-path oracle as the teacher.
+
+The imitating routines learn from a teacher of kind ``TrainConfig.teacher``: ``"policy"`` (a
+frozen network, e.g. a grid expert loaded from its checkpoint) or ``"oracle"`` (the task's
+privileged ``oracle_action``, e.g. PointNav's shortest-path follower).
 
 ``Trainer(config, env, teacher)`` gives ``init(key)``, one jitted ``chunk`` per phase (a
 ``lax.scan`` over updates with metrics reduced to scalars inside) and the whole-run pure
@@ -29,23 +31,25 @@ from jax.sharding import Mesh
 
 from g2p_envs.core import Env
 from g2p_jax.distill import ILConfig, distill_loss_fn, teacher_prob
-from g2p_jax.networks import ActorCritic, NetConfig, init_params
+from g2p_jax.networks import NetConfig, init_params, initial_carry, make_policy
 from g2p_jax.optim import make_optimizer, set_learning_rate, sgd_epochs
 from g2p_jax.parallel import check_divisible, replicated, shard_state, state_shardings
 from g2p_jax.ppo import PPOConfig, ppo_batch, ppo_loss_fn
 from g2p_jax.rollout import (
     RunnerState,
     Teacher,
-    agent_start,
-    batched_view,
+    env_view,
     episode_summary,
     init_runner,
     rollout,
+    rows_of,
 )
 
-ROUTINES = ("expert", "directpix", "gridtopix", "gridtopix_then_directpix", "shortest_path_il")
-# Routines whose learner imitates a network teacher loaded from a checkpoint.
+ROUTINES = ("expert", "directpix", "gridtopix", "gridtopix_then_directpix")
+# Routines whose learner imitates a teacher (of kind TrainConfig.teacher).
 NEEDS_TEACHER = ("gridtopix", "gridtopix_then_directpix")
+# Teacher kinds: a frozen policy network, or the task's privileged oracle_action.
+TEACHERS = ("policy", "oracle")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +63,9 @@ class TrainConfig:
         net: the learner's network.
         num_envs, rollout_len: B vmapped environments, T steps per update.
         ppo, il: RL and IL hyper-parameters (the optimiser's eps and gradient clip are ppo's).
+        teacher: what the imitating routines (:data:`NEEDS_TEACHER`) imitate, one of
+            :data:`TEACHERS`: ``"policy"`` (a frozen network) or ``"oracle"`` (the task's
+            ``oracle_action``); the RL-only routines take the default.
         il_frac: share of the budget spent imitating in ``gridtopix_then_directpix``.
         num_chunks: host-loop chunks (logging/eval/checkpoint points); eval fractions must be
             multiples of 1 / num_chunks.
@@ -79,6 +86,7 @@ class TrainConfig:
     rollout_len: int = 128
     ppo: PPOConfig = PPOConfig()
     il: ILConfig = ILConfig()
+    teacher: str = "policy"
     il_frac: float = 0.5
     num_chunks: int = 20
     eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
@@ -89,6 +97,11 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.routine not in ROUTINES:
             raise ValueError(f"unknown routine {self.routine!r}; choose from {ROUTINES}")
+        if self.teacher not in TEACHERS:
+            raise ValueError(f"unknown teacher kind {self.teacher!r}; choose from {TEACHERS}")
+        if self.teacher != "policy" and self.routine not in NEEDS_TEACHER:
+            raise ValueError(f"routine {self.routine!r} imitates no teacher; teacher "
+                             f"{self.teacher!r} needs one of {NEEDS_TEACHER}")
         if self.total_steps <= 0 or self.num_envs <= 0 or self.rollout_len <= 0:
             raise ValueError("total_steps, num_envs and rollout_len must be positive")
         if self.shuffle_groups < 1:
@@ -120,7 +133,7 @@ class TrainConfig:
         """(kind, number of chunks) per phase, kind "rl" or "il"."""
         if self.routine in ("expert", "directpix"):
             return (("rl", self.num_chunks),)
-        if self.routine in ("gridtopix", "shortest_path_il"):
+        if self.routine == "gridtopix":
             return (("il", self.num_chunks),)
         il_chunks = round(self.il_frac * self.num_chunks)
         return (("il", il_chunks), ("rl", self.num_chunks - il_chunks))
@@ -142,6 +155,8 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
         d = dict(d)
+        if d["routine"] == "shortest_path_il":  # saved before it became a teacher kind
+            d.update(routine="gridtopix", teacher="oracle")
         d["net"] = NetConfig.from_dict(d["net"])
         d["ppo"] = PPOConfig(**d["ppo"])
         d["il"] = ILConfig(**d["il"])
@@ -178,32 +193,48 @@ class Trainer:
                  mesh: Mesh | None = None):
         if mesh is not None:
             check_divisible(config.num_envs, mesh)
-        if config.routine in NEEDS_TEACHER + ("shortest_path_il",) and teacher is None:
-            raise ValueError(f"routine {config.routine!r} needs a teacher")
+        if config.routine in NEEDS_TEACHER and teacher is None:
+            raise ValueError(f"routine {config.routine!r} needs a teacher "
+                             f"(kind {config.teacher!r})")
         if config.view not in env.view_names:
             raise ValueError(f"env has no view {config.view!r}; views are {env.view_names}")
         self.config = config
         self.env = env
         self.teacher = teacher
         self.mesh = mesh
-        self.network = ActorCritic(config.net)
-        self.tx = make_optimizer(config.ppo.lr, config.ppo.eps, config.ppo.max_grad_norm)
-        self.carry_size = self.network.initial_carry(1).shape[-1]
+        self.network = make_policy(config.net)
+        self.rows = rows_of(self.network, env)
+        if teacher is not None and teacher.joint != self.rows.joint:
+            raise ValueError(f"a {'joint' if teacher.joint else 'per-agent'} teacher cannot "
+                             f"teach a {'joint' if self.rows.joint else 'per-agent'} student")
+        # One optimiser per phase kind, each with its own eps and clipping; the learning rate
+        # is set per update (see g2p_jax.optim.set_learning_rate).
+        self.txs = {
+            "rl": make_optimizer(config.ppo.lr, config.ppo.eps, config.ppo.max_grad_norm),
+            "il": make_optimizer(config.il.lr, config.il.eps, config.il.max_grad_norm),
+        }
         self._chunks: dict[str, Any] = {}
+
+    def initial_carry(self, num_envs: int) -> Any:
+        """The learner's zero recurrent state for ``num_envs`` environments (leaves
+        ``[R, ...]``, R rows as :class:`g2p_jax.rollout.Rows`)."""
+        return initial_carry(self.network, num_envs, self.env.num_agents)
 
     # ----------------------------------------------------------------------------------------
     def init(self, key: jax.Array, env_params: Any) -> TrainState:
         """A fresh train state; ``key`` is a raw uint32[2] key."""
         key, key_params, key_runner = jax.random.split(key, 3)
-        spec = self.env.observation_spec(self.config.view, env_params)
+        cfg = self.config
+        spec = self.env.observation_spec(cfg.view, env_params)
         params = init_params(self.network, key_params, spec)
-        teacher_carry = 1 if self.teacher is None else self.teacher.carry_size
-        runner = init_runner(
-            self.env, env_params, key_runner, self.config.num_envs, self.carry_size, teacher_carry
-        )
+        teacher_carry = (None if self.teacher is None
+                         else self.teacher.initial_carry(cfg.num_envs, self.env.num_agents))
+        runner = init_runner(self.env, env_params, key_runner, cfg.num_envs,
+                             self.initial_carry(cfg.num_envs), teacher_carry)
+        first_kind = cfg.phases[0][0]
         state = TrainState(
             params=params,
-            opt_state=self.tx.init(params),
+            opt_state=self.txs[first_kind].init(params),
             runner=runner,
             key=key,
             update=jnp.zeros((), jnp.int32),
@@ -219,68 +250,85 @@ class Trainer:
         return tree if self.mesh is None else jax.device_put(tree, replicated(self.mesh))
 
     def apply(self, params, obs, carry, start):
+        """The learner: ``(params, obs rows, carry, start bool[R]) -> (carry, pi, value)``."""
         return self.network.apply(params, obs, carry, start)
 
     # ----------------------------------------------------------------------------------------
-    def _rl_update(self, state: TrainState, env_params, phase_start: int, phase_len: int):
-        cfg = self.config
-        ppo = cfg.ppo
-        progress = (state.update - phase_start).astype(jnp.float32) / phase_len
-        decay = 1.0 - progress if ppo.linear_decay else 1.0
-        lr, clip = ppo.lr * decay, ppo.clip * decay
-        key, key_rollout, key_sgd = jax.random.split(state.key, 3)
-        runner0 = state.runner
-        runner, tr = rollout(
-            self.env, env_params, cfg.view, self.apply, state.params, runner0, key_rollout,
-            cfg.rollout_len,
-        )
-        last_obs = batched_view(self.env, cfg.view, runner.env_state, env_params)
-        last_start = agent_start(runner.start, self.env.num_agents)
-        _, _, last_value = self.apply(state.params, last_obs, runner.carry, last_start)
-        batch = ppo_batch(tr, last_value, ppo)
-        opt_state = set_learning_rate(state.opt_state, lr)
-        params, opt_state, aux = sgd_epochs(
-            ppo_loss_fn(self.network, ppo, clip), self.tx, state.params, opt_state,
-            (runner0.carry, batch), key_sgd, ppo.num_epochs, ppo.num_minibatches,
-            cfg.shuffle_groups,
-        )
-        metrics = {
-            **aux, **episode_summary(tr), "lr": lr, "reward_mean": tr.reward.mean(),
-            "teacher_prob": jnp.zeros(()),
-        }
-        new_state = TrainState(params, opt_state, runner, key, state.update + 1)
-        return new_state, metrics
+    def collect(self, kind: str, state: TrainState, env_params: Any, teacher_params: Any,
+                phase_start: int, phase_len: int) -> tuple[RunnerState, Any, dict]:
+        """The data half of one update: ``(runner, batch, info)``.
 
-    def _il_update(self, state: TrainState, env_params, teacher_params, phase_start: int,
-                   phase_len: int):
+        ``kind`` "rl": a rollout of the learner and the PPO batch ``(carry0, (transitions,
+        advantages, returns))``; "il": a rollout of the behaviour policy that mixes teacher
+        and learner, and the batch ``(carry0, transitions)`` with the teacher's targets.
+        ``info`` holds the update's hyper-parameters (``lr``, ``clip``, ``teacher_prob``)
+        and the rollout's episode statistics and mean reward. Pure; jit it to time it.
+        """
         cfg = self.config
         progress = (state.update - phase_start).astype(jnp.float32) / phase_len
-        p = teacher_prob(cfg.il, progress)
-        key, key_rollout, key_sgd = jax.random.split(state.key, 3)
+        _, key_rollout, _ = jax.random.split(state.key, 3)
         runner0 = state.runner
-        runner, tr = rollout(
-            self.env, env_params, cfg.view, self.apply, state.params, runner0, key_rollout,
-            cfg.rollout_len, teacher=self.teacher, teacher_params=(teacher_params, env_params),
-            teacher_prob=p,
+        if kind == "rl":
+            ppo = cfg.ppo
+            decay = 1.0 - progress if ppo.linear_decay else 1.0
+            lr, clip = ppo.lr * decay, ppo.clip * decay
+            p = jnp.zeros(())
+            runner, tr = rollout(
+                self.env, env_params, cfg.view, self.apply, state.params, runner0,
+                key_rollout, cfg.rollout_len, rows=self.rows,
+            )
+            last_obs = self.rows.obs(env_view(self.env, cfg.view, runner.env_state, env_params))
+            last_start = self.rows.start(runner.start)
+            _, _, last_value = self.apply(state.params, last_obs, runner.carry, last_start)
+            batch = (runner0.carry, ppo_batch(tr, last_value, ppo))
+        else:
+            lr, clip = jnp.asarray(cfg.il.lr), jnp.zeros(())
+            p = teacher_prob(cfg.il, progress)
+            runner, tr = rollout(
+                self.env, env_params, cfg.view, self.apply, state.params, runner0,
+                key_rollout, cfg.rollout_len, teacher=self.teacher,
+                teacher_params=(teacher_params, env_params), teacher_prob=p, rows=self.rows,
+            )
+            batch = (runner0.carry, tr._replace(ep_done=None, ep_metrics=None))
+        info = {"lr": lr, "clip": clip, "teacher_prob": p, **episode_summary(tr),
+                "reward_mean": tr.reward.mean()}
+        return runner, batch, info
+
+    def loss_fn(self, kind: str, clip: jax.Array | float = 0.0):
+        """``loss(params, minibatch) -> (loss, aux)`` of a phase kind: the PPO objective with
+        ratio clip ``clip`` ("rl") or the GridToPix loss ("il")."""
+        if kind == "rl":
+            return ppo_loss_fn(self.network, self.config.ppo, clip)
+        return distill_loss_fn(self.network)
+
+    def learn(self, kind: str, state: TrainState, batch: Any, info: dict
+              ) -> tuple[Any, Any, dict]:
+        """The learning half of one update: epochs of minibatch SGD on ``batch`` (from
+        :meth:`collect`) at ``info``'s learning rate. Returns ``(params, opt_state, aux)``."""
+        cfg = self.config
+        _, _, key_sgd = jax.random.split(state.key, 3)
+        epochs, minibatches = ((cfg.ppo.num_epochs, cfg.ppo.num_minibatches) if kind == "rl"
+                               else (cfg.il.num_epochs, cfg.il.num_minibatches))
+        opt_state = set_learning_rate(state.opt_state, info["lr"])
+        return sgd_epochs(
+            self.loss_fn(kind, info["clip"]), self.txs[kind], state.params, opt_state, batch,
+            key_sgd, epochs, minibatches, cfg.shuffle_groups,
         )
-        batch = tr._replace(ep_done=None, ep_metrics=None)
-        opt_state = set_learning_rate(state.opt_state, cfg.il.lr)
-        params, opt_state, aux = sgd_epochs(
-            distill_loss_fn(self.network), self.tx, state.params, opt_state, (runner0.carry, batch),
-            key_sgd, cfg.il.num_epochs, cfg.il.num_minibatches, cfg.shuffle_groups,
-        )
-        metrics = {
-            **aux, **episode_summary(tr), "lr": jnp.asarray(cfg.il.lr),
-            "reward_mean": tr.reward.mean(), "teacher_prob": p,
-        }
+
+    def update(self, kind: str, state: TrainState, env_params: Any, teacher_params: Any,
+               phase_start: int, phase_len: int) -> tuple[TrainState, dict]:
+        """One update (:meth:`collect` then :meth:`learn`) -> ``(state, metrics)``."""
+        runner, batch, info = self.collect(kind, state, env_params, teacher_params,
+                                           phase_start, phase_len)
+        params, opt_state, aux = self.learn(kind, state, batch, info)
+        key, _, _ = jax.random.split(state.key, 3)
+        metrics = {**aux, **{k: v for k, v in info.items() if k != "clip"}}
         return TrainState(params, opt_state, runner, key, state.update + 1), metrics
 
     def _scan_updates(self, kind: str, state, env_params, teacher_params, phase_start: int,
                       phase_len: int, length: int):
         def body(state, _):
-            if kind == "rl":
-                return self._rl_update(state, env_params, phase_start, phase_len)
-            return self._il_update(state, env_params, teacher_params, phase_start, phase_len)
+            return self.update(kind, state, env_params, teacher_params, phase_start, phase_len)
 
         state, metrics = jax.lax.scan(body, state, None, length=length)
         # Episode statistics add up over the chunk; everything else is averaged.
@@ -317,7 +365,7 @@ class Trainer:
         first PPO steps."""
         kind, start, _ = self.config.phase_of_chunk(chunk_index)
         if start > 0 and chunk_index * self.config.updates_per_chunk == start:
-            return self.place(state.replace(opt_state=self.tx.init(state.params)))
+            return self.place(state.replace(opt_state=self.txs[kind].init(state.params)))
         return state
 
     def train(self, key: jax.Array, env_params: Any, teacher_params: Any = None):

@@ -8,6 +8,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -61,6 +62,14 @@ def chunk_record(metrics: dict[str, Any]) -> dict[str, float]:
     return out
 
 
+def make_run_evaluate(trainer: Trainer):
+    """The evaluation :func:`run` scores its checkpoints with: ``evaluate(params, env_params,
+    key) -> dict of f32[num_episodes] metrics`` on the fixed episodes of the config's split
+    (:func:`g2p_jax.evaluate.make_evaluate`), not jitted."""
+    config = trainer.config
+    return make_evaluate(trainer.env, config.view, trainer.network, config.eval_split)
+
+
 def _normalized(config: TrainConfig) -> dict:
     return json.loads(json.dumps(config.to_dict()))
 
@@ -77,6 +86,8 @@ def run(
     max_chunks: int | None = None,
     mesh: Mesh | None = None,
     time_limit_s: float | None = None,
+    progress_metrics: Sequence[str] = (),
+    name: str | None = None,
 ) -> dict[str, dict[str, float]]:
     """Train ``config`` on ``env`` (wrapped for training), writing under ``out_dir``:
     ``metrics.jsonl`` (one ``"kind": "train"`` record per chunk, one ``"kind": "eval"`` record
@@ -87,7 +98,9 @@ def run(
     call resumes). ``time_limit_s`` likewise stops, after a chunk, when another chunk as long as
     the last would end past that many seconds from this call's start. ``mesh`` splits the
     environment batch over its devices (:mod:`g2p_jax.parallel`); checkpoints are device-count
-    independent, so a run resumes on another number of devices. Returns
+    independent, so a run resumes on another number of devices. The progress bar, titled
+    ``name`` (default: the routine), shows the imitation loss and, for each evaluation metric
+    key in ``progress_metrics``, its training-episode mean and its last evaluation. Returns
     ``{"@10%": {metric: mean}, ...}`` for every evaluation fraction reached.
     """
     t_call = time.perf_counter()
@@ -125,9 +138,7 @@ def run(
     with open(os.path.join(out_dir, "config.json"), "w") as f:
         json.dump(saved_config, f, indent=2)
 
-    evaluate = jax.jit(
-        make_evaluate(env, config.view, trainer.apply, trainer.carry_size, config.eval_split)
-    )
+    evaluate = jax.jit(make_run_evaluate(trainer))
     eval_chunks = {round(f * config.num_chunks) - 1: f for f in config.eval_fracs}
     results = {}
     for r in _read_jsonl(log_path):
@@ -137,7 +148,7 @@ def run(
     bar = tqdm(
         total=config.num_updates * config.steps_per_update,
         initial=first_chunk * config.updates_per_chunk * config.steps_per_update,
-        unit="step", unit_scale=True, disable=not progress, desc=config.routine,
+        unit="step", unit_scale=True, disable=not progress, desc=name or config.routine,
         file=sys.stderr, dynamic_ncols=True,
     )
     last_chunk = config.num_chunks
@@ -171,14 +182,16 @@ def run(
         _append_jsonl(log_path, records)
         checkpoint.save(ckpt_dir, chunk + 1, state, state.params, saved_config)
         bar.update(config.updates_per_chunk * config.steps_per_update)
-        shown = {k: record[k] for k in ("train_success", "train_spl", "il_loss") if k in record}
+        shown = {k: record[k] for k in ("il_loss", *(f"train_{m}" for m in progress_metrics))
+                 if k in record}
         if chunk in eval_chunks:
-            shown["val_spl"] = results[frac_label(eval_chunks[chunk])].get("spl", float("nan"))
+            last = results[frac_label(eval_chunks[chunk])]
+            shown.update({f"val_{m}": last[m] for m in progress_metrics if m in last})
         bar.set_postfix({k: f"{v:.3f}" for k, v in shown.items()}, refresh=False)
         if (time_limit_s is not None and chunk + 1 < last_chunk
                 and time.perf_counter() - t_call + seconds > time_limit_s):
-            print(f"\n{config.routine}: time limit {time_limit_s:.0f}s reached after chunk "
-                  f"{chunk + 1} of {config.num_chunks}; run again to resume", file=sys.stderr)
+            print(f"\n{name or config.routine}: time limit {time_limit_s:.0f}s reached after "
+                  f"chunk {chunk + 1} of {config.num_chunks}; run again to resume", file=sys.stderr)
             break
     bar.close()
     return results

@@ -42,7 +42,7 @@ CASES = {
     # One shuffle group: minibatches gather across devices, the numbers are still the same.
     "ppo_one_group": config("expert", MLP, "grid", shuffle_groups=1),
     "a2c": config("expert", MLP, "grid", ppo=PPOConfig.a2c(lr=1e-3)),
-    "distill_cnn": config("shortest_path_il", CNN, "pixels"),
+    "distill_cnn": config("gridtopix", CNN, "pixels", teacher="oracle"),
     "il_then_ppo_cnn": config("gridtopix_then_directpix", CNN, "pixels"),
 }
 
@@ -50,7 +50,7 @@ CASES = {
 def train_chunks(cfg, devices, chunks=2):
     env = wrap_for_training(Toy(), REWARD)
     # The toy's oracle stands in for a network teacher (the IL code path is the same).
-    teacher = oracle_teacher(env, 4) if cfg.routine != "expert" else None
+    teacher = oracle_teacher(env) if cfg.routine != "expert" else None
     mesh = make_mesh(devices)
     trainer = Trainer(cfg, env, teacher, mesh=mesh)
     params = trainer.replicate(env.default_params)

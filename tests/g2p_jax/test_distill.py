@@ -32,9 +32,10 @@ def test_cross_entropy_is_minimised_by_the_target():
     assert float(other[0]) > float(best[0])
 
 
-def _il_config(routine="gridtopix"):
+def _il_config(routine="gridtopix", teacher="policy"):
     return TrainConfig(
-        routine=routine, total_steps=32 * 16 * 40, view="pixels", num_envs=32, rollout_len=16,
+        routine=routine, teacher=teacher, total_steps=32 * 16 * 40, view="pixels", num_envs=32,
+        rollout_len=16,
         net=NetConfig(encoder="mlp", num_actions=4, vector_keys=("img",), hidden_size=32),
         num_chunks=10, eval_fracs=(0.1, 1.0), il=ILConfig(lr=3e-3),
     )
@@ -54,7 +55,7 @@ def test_distilling_a_fixed_network_teacher_reaches_high_agreement():
         lambda path, x: x * 300.0 if "actor" in jax.tree_util.keystr(path) else x,
         teacher_params,
     )
-    teacher = policy_teacher(env, "grid", teacher_net.apply, teacher_params, 1)
+    teacher = policy_teacher(env, "grid", teacher_net, teacher_params)
     trainer = Trainer(_il_config(), env, teacher)
     state = trainer.init(jax.random.PRNGKey(0), params)
     for chunk in range(10):
@@ -63,10 +64,10 @@ def test_distilling_a_fixed_network_teacher_reaches_high_agreement():
     assert float(metrics["teacher_prob"]) == 0.0  # DAgger ended in student forcing
 
 
-def test_shortest_path_il_imitates_the_oracle():
+def test_distilling_the_oracle_teacher_imitates_it():
     env = wrap_for_training(Toy(), REWARD)
     params = env.default_params
-    trainer = Trainer(_il_config("shortest_path_il"), env, oracle_teacher(env, 4))
+    trainer = Trainer(_il_config(teacher="oracle"), env, oracle_teacher(env))
     state = trainer.init(jax.random.PRNGKey(1), params)
     for chunk in range(10):
         state, metrics = trainer.chunk(chunk)(state, params, None)

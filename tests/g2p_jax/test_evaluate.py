@@ -29,19 +29,19 @@ def test_blocks_match_one_batch_episode_by_episode():
     env, net, params = _setup(20)
     key = jax.random.PRNGKey(1)
     whole, blocked = (
-        jax.jit(make_evaluate(env, "grid", net.apply, 1, deterministic=True, block_size=b))(
+        jax.jit(make_evaluate(env, "grid", net, deterministic=True, block_size=b))(
             params, env.default_params, key)
         for b in (20, 8))
-    assert blocked["reward_shaped"].shape == (20,)
+    assert blocked["return"].shape == (20,)
     for k in whole:
         np.testing.assert_allclose(blocked[k], whole[k], rtol=1e-5, atol=1e-5)
     assert float(blocked["finished"].min()) == 1.0
     # Not all episodes alike, so an ordering mistake would show.
-    assert np.unique(np.round(np.asarray(whole["reward_shaped"]), 4)).size > 5
+    assert np.unique(np.round(np.asarray(whole["return"]), 4)).size > 5
 
 
 def test_predator_prey_evaluates_in_blocks_by_default_and_bad_sizes_are_refused():
     env, net, params = _setup(4)
     assert env.unwrapped.eval_block_size == 64
     with pytest.raises(ValueError, match="block_size"):
-        make_evaluate(env, "grid", net.apply, 1, block_size=-2)
+        make_evaluate(env, "grid", net, block_size=-2)

@@ -94,7 +94,7 @@ def run(
     per evaluation), ``checkpoints/`` and ``config.json``.
 
     Resumes from the latest checkpoint when ``resume`` and one exists with the same config.
-    ``max_chunks`` stops after that many chunks in this call (for time-limited jobs; the next
+    ``max_chunks`` stops after that many chunks in this call (for jobs with a deadline; the next
     call resumes). ``time_limit_s`` likewise stops, after a chunk, when another chunk as long as
     the last would end past that many seconds from this call's start. ``mesh`` splits the
     environment batch over its devices (:mod:`g2p_jax.parallel`); checkpoints are device-count

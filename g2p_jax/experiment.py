@@ -1,6 +1,11 @@
-"""What every experiment script shares: naming the device, loading a grid teacher, running a
-routine with :func:`g2p_jax.runner.run` and recording it in ``summary.json``, the metrics and
-config files, a table and the learning-curve plot."""
+"""The experiment main every task's script shares: :func:`main` reads a task's declaration
+(:class:`g2p_jax.tasks.TaskSpec`) and gives its command line, runs its routines with
+:func:`g2p_jax.runner.run` (loading or building each one's teacher), and records them in
+``summary.json``, the metrics and config files, a table beside the paper's numbers and the
+learning-curve plot.
+
+    python experiments/<task>.py [--routine R] [--reward S] [--preset P] [task options] ...
+"""
 
 from __future__ import annotations
 
@@ -9,6 +14,7 @@ import dataclasses
 import json
 import os
 import platform
+import shlex
 import shutil
 import sys
 import time
@@ -18,13 +24,14 @@ from typing import Any
 import jax
 from jax.sharding import Mesh
 
-from g2p_envs.core import Env
+from g2p_envs.core import Env, wrap_for_training
 from g2p_jax.checkpoint import latest_step, load_policy
 from g2p_jax.networks import COMPUTE_DTYPES
 from g2p_jax.parallel import make_mesh
-from g2p_jax.rollout import Teacher, policy_teacher
-from g2p_jax.routines import NEEDS_TEACHER, TrainConfig
+from g2p_jax.rollout import Teacher, oracle_teacher, policy_teacher
+from g2p_jax.routines import TrainConfig
 from g2p_jax.runner import run
+from g2p_jax.tasks import HEADLINE_FRACS, RoutineSpec, TaskSpec
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -35,7 +42,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="environment-step budget of every routine run (default: the preset's)")
     p.add_argument("--seed", type=int, default=0, help="training seed")
     p.add_argument("--teacher", default=None,
-                   help="run dir or checkpoint of a grid expert (default: this preset's expert)")
+                   help="run dir or checkpoint of the policy teacher (default: this preset's "
+                   "run of the task's teacher routine)")
     p.add_argument("--results", default="results", help="root of the committed outputs")
     p.add_argument("--runs", default="runs", help="root of checkpoints (not committed)")
     p.add_argument("--fresh", action="store_true", help="discard checkpoints instead of resuming")
@@ -93,11 +101,10 @@ def device_name() -> str:
 
 
 def load_teacher(env: Env, path: str) -> Teacher:
-    """The grid expert saved under ``path`` (a run directory or its checkpoints) as a frozen
-    :class:`Teacher` reading its own view of ``env``'s state."""
+    """The policy (e.g. a grid expert) saved under ``path`` (a run directory or its
+    checkpoints) as a frozen :class:`Teacher` reading its own view of ``env``'s state."""
     policy = load_policy(path)
-    return policy_teacher(env, policy.view, policy.network.apply, policy.params,
-                          policy.initial_carry(1).shape[-1])
+    return policy_teacher(env, policy.view, policy.network, policy.params)
 
 
 def time_left(deadline: float | None) -> float | None:
@@ -121,19 +128,22 @@ def mesh_for(devices: int) -> Mesh | None:
     return None if devices == 1 else make_mesh(devices or None)
 
 
-def prepare_run(routine: str, runs_dir: str, args: argparse.Namespace, env: Env
-                ) -> tuple[str, Teacher | None, str | None]:
-    """``(run_dir, teacher, teacher_path)`` of one routine: the run directory (emptied under
-    ``--fresh``) and, for routines that imitate a grid expert, that expert (``--teacher`` or
-    this preset's own ``expert`` run), with a clear exit when there is none yet."""
-    run_dir = os.path.join(runs_dir, routine)
+def prepare_run(name: str, routine: RoutineSpec, runs_dir: str, args: argparse.Namespace,
+                env: Env, teacher_routine: str) -> tuple[str, Teacher | None, str | None]:
+    """``(run_dir, teacher, teacher_path)`` of the run ``name`` of ``routine``: the run
+    directory ``runs_dir/name`` (emptied under ``--fresh``) and, for a routine that imitates,
+    its teacher: the env's oracle, or a policy loaded from ``--teacher`` or else from this
+    preset's run of ``teacher_routine``, with a clear exit when there is none yet."""
+    run_dir = os.path.join(runs_dir, name)
     if args.fresh and os.path.isdir(run_dir):
         shutil.rmtree(run_dir)
-    if routine not in NEEDS_TEACHER:
+    if not routine.needs_teacher:
         return run_dir, None, None
-    teacher_path = args.teacher or os.path.join(runs_dir, "expert")
+    if routine.teacher == "oracle":
+        return run_dir, oracle_teacher(env), None
+    teacher_path = args.teacher or os.path.join(runs_dir, teacher_routine)
     if not os.path.exists(teacher_path):
-        raise SystemExit(f"{routine} needs a grid expert: run --routine expert first or "
+        raise SystemExit(f"{name} needs a teacher: run --routine {teacher_routine} first or "
                          "pass --teacher PATH")
     return run_dir, load_teacher(env, teacher_path), teacher_path
 
@@ -187,24 +197,31 @@ def run_and_record(
     title: str = "",
     plot: dict | None = None,
     time_limit_s: float | None = None,
+    name: str | None = None,
+    progress_metrics: Sequence[str] = (),
 ) -> dict | None:
-    """Train ``cfg`` (resuming from ``run_dir``), then write into ``results_dir``:
-    ``<routine>.metrics.jsonl`` and ``.config.json``, the routine's entry of ``summary.json``
+    """Train ``cfg`` (resuming from ``run_dir``), then write into ``results_dir``, under the
+    run's ``name`` (default: ``cfg.routine``; a task's routine name, e.g. PointNav's
+    ``shortest_path_il`` for a ``gridtopix`` run with the oracle teacher):
+    ``<name>.metrics.jsonl`` and ``.config.json``, the run's entry of ``summary.json``
     (``{"@10%": {metric: value}, "@100%": ..., "evals", "env_steps", "wall_seconds", "device",
     "devices", "command", "teacher"}``; ``metrics`` names the evaluation metrics to report, or
     maps report names to them), ``table.md`` (from ``table(summary)``) and
     ``learning_curves.png`` (``plot``: keyword arguments of
-    :func:`g2p_jax.plots.plot_learning_curves`). ``wall_seconds`` is the time of every chunk
-    and evaluation, summed over all the calls that trained the run (compiles included).
+    :func:`g2p_jax.plots.plot_learning_curves`, which draws nothing without them).
+    ``wall_seconds`` is the time of every chunk and evaluation, summed over all the calls that
+    trained the run (compiles included). ``progress_metrics``: the evaluation metric keys the
+    progress bar shows.
 
     Returns the evaluations, or ``None`` when ``time_limit_s`` stopped the run before its end
     (then nothing is written but the metrics; the same call later resumes it)."""
-    routine = cfg.routine
+    routine = name or cfg.routine
     names = dict(metrics) if isinstance(metrics, Mapping) else {m: m for m in metrics}
     t_run = time.perf_counter()
     evals = run(cfg, env, env_params, run_dir, teacher=teacher,
                 run_info={"teacher": teacher_path, **(run_info or {})}, progress=progress,
-                mesh=mesh, time_limit_s=time_limit_s)
+                mesh=mesh, time_limit_s=time_limit_s, progress_metrics=progress_metrics,
+                name=routine)
     call_seconds = time.perf_counter() - t_run
     for name in ("metrics.jsonl", "config.json"):
         shutil.copy(os.path.join(run_dir, name), os.path.join(results_dir, f"{routine}.{name}"))
@@ -214,8 +231,8 @@ def run_and_record(
     with open(os.path.join(run_dir, "metrics.jsonl")) as f:
         seconds = sum(json.loads(line)["seconds"] for line in f if line.strip())
     summary["routines"][routine] = {
-        **{label: {name: ev[key] for name, key in names.items()}
-           for label, ev in evals.items() if label in ("@10%", "@100%")},
+        **{label: {metric: ev[key] for metric, key in names.items()}
+           for label, ev in evals.items() if label in HEADLINE_FRACS},
         "evals": evals,
         "env_steps": cfg.num_updates * cfg.steps_per_update,
         "wall_seconds": seconds,
@@ -231,13 +248,125 @@ def run_and_record(
         with open(os.path.join(results_dir, "table.md"), "w") as f:
             f.write(table(summary))
     final = evals.get("@100%", {})
-    shown = " ".join(f"{name} {final.get(key, float('nan')):.3f}" for name, key in names.items())
+    shown = " ".join(f"{metric} {final.get(key, float('nan')):.3f}"
+                     for metric, key in names.items())
     print(f"{routine}: val {shown} ({seconds:.0f}s)", file=sys.stderr)
+    if plot is None:
+        return evals
     try:
         from g2p_jax.plots import plot_learning_curves
     except ImportError as err:  # e.g. a bare GPU image without matplotlib
         print(f"no learning-curve plot: {err}", file=sys.stderr)
     else:
         plot_learning_curves(results_dir, os.path.join(results_dir, "learning_curves.png"),
-                             title=title, **(plot or {}))
+                             title=title, **plot)
     return evals
+
+
+def summary_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> str:
+    """Markdown of a summary: the spec's caption, then one row per recorded routine (in the
+    spec's order) with each headline metric at its evaluations (scaled and formatted as the
+    metric says), the env steps, the wall time and the paper's numbers for these settings."""
+    paper = spec.paper
+    in_paper = [] if paper is None else [
+        m for m in spec.metrics if any(m.name in v for v in paper.values.values())]
+    header = ["routine", *(f"{m.heading} {' / '.join(m.at)}" for m in spec.metrics),
+              "env steps", "wall time",
+              *(f"{paper.label}: {m.heading}" for m in in_paper if paper is not None)]
+    lines = [spec.caption.format(**settings, device=summary["device"]), "",
+             "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for name in spec.routines:
+        entry = summary["routines"].get(name)
+        if entry is None:
+            continue
+        cells = [name]
+        cells += [" / ".join(m.format(entry.get(label, {}).get(m.name)) for label in m.at)
+                  for m in spec.metrics]
+        cells += [f"{entry['env_steps'] / 1e6:.2f}M", f"{entry['wall_seconds'] / 60:.1f} min"]
+        if paper is not None:
+            numbers = paper.values.get((settings[paper.by], name), {})
+            cells += [" / ".join(m.format(v, scaled=True) for v in numbers[m.name])
+                      if numbers.get(m.name) else "-" for m in in_paper]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def parse_args(spec: TaskSpec, argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line of ``spec``'s script: ``--routine`` (a routine, a group or ``all``),
+    ``--reward``, the task's own options, ``--preset`` and :func:`add_run_arguments`'
+    options; bad values exit with a usage message."""
+    p = argparse.ArgumentParser(prog=os.path.basename(spec.script), description=spec.description)
+    groups = "".join(f"'{g}' ({', '.join(m)}), " for g, m in spec.groups.items())
+    p.add_argument("--routine", default=spec.default_routine, choices=spec.routine_choices,
+                   help=f"one routine, or {groups}or 'all' (every routine, in order)")
+    p.add_argument("--reward", default=spec.default_reward, choices=sorted(spec.reward_structures))
+    for option in spec.options:
+        p.add_argument(f"--{option.name}", type=option.type, default=option.default,
+                       help=option.help)
+    p.add_argument("--preset", default=spec.default_preset, choices=sorted(spec.learner_presets))
+    add_run_arguments(p)
+    args = p.parse_args(argv)
+    check_run_arguments(p, args)
+    for option in spec.options:
+        message = None if option.check is None else option.check(getattr(args, option.name))
+        if message:
+            p.error(message)
+    return args
+
+
+def main(spec: TaskSpec, argv: list[str] | None = None) -> dict:
+    """Runs ``spec``'s command line (``argv``; default ``sys.argv[1:]``): each routine of
+    ``--routine`` in turn, resuming from its checkpoints under
+    ``<runs>/<task>/<preset>[/<options>]/<reward>/<routine>/`` and recorded under the same path
+    below ``<results>`` (:func:`run_and_record`: metrics, config, ``summary.json``,
+    ``table.md``, ``learning_curves.png``). Every config is built, and every needed teacher
+    found, before the env is. Returns the summary (``{"device", "devices", "command", "jax",
+    "routines": {routine: entry}}``)."""
+    args = parse_args(spec, argv)
+    given = sys.argv[1:] if argv is None else argv
+    command = " ".join(["python", spec.script] + [shlex.quote(a) for a in given])
+    settings = spec.settings(args.preset, args.reward,
+                             {o.name: getattr(args, o.name) for o in spec.options})
+    where = spec.path(settings)
+    results_dir, runs_dir = os.path.join(args.results, where), os.path.join(args.runs, where)
+    title = spec.title.format(**settings)
+    names = spec.expand(args.routine)
+    configs = {name: apply_run_arguments(spec.config(args.preset, name, args.steps, args.seed),
+                                         args) for name in names}
+    for i, name in enumerate(names):
+        trained_here = spec.teacher_routine in names[:i]
+        if (spec.routines[name].needs_policy_teacher and args.teacher is None
+                and not trained_here
+                and not os.path.exists(os.path.join(runs_dir, spec.teacher_routine))):
+            raise SystemExit(f"{name} needs a teacher: run --routine {spec.teacher_routine} "
+                             "first or pass --teacher PATH")
+    os.makedirs(results_dir, exist_ok=True)
+
+    t0 = time.perf_counter()
+    task = spec.build_env(settings)
+    env = wrap_for_training(task, spec.reward_structures[args.reward])
+    print(f"built {title} in {time.perf_counter() - t0:.1f}s on {device_name()}",
+          file=sys.stderr)
+    summary = load_summary(results_dir, command)
+    mesh = mesh_for(args.devices)
+    summary["devices"] = 1 if mesh is None else mesh.size
+    plotted = [m for m in spec.metrics if m.plot]
+    plot = {"metrics": tuple(m.key for m in plotted), "ylims": tuple(m.ylim for m in plotted),
+            "labels": tuple(m.heading for m in plotted),
+            "colours": {name: r.colour for name, r in spec.routines.items() if r.colour}}
+    deadline = None if args.time_limit is None else t0 + args.time_limit
+    for name in names:
+        if out_of_time(deadline, name):
+            break
+        run_dir, teacher, teacher_path = prepare_run(name, spec.routines[name], runs_dir, args,
+                                                     env, spec.teacher_routine)
+        done = run_and_record(configs[name], env, task.default_params, summary, results_dir,
+                              run_dir, command, metrics={m.name: m.key for m in spec.metrics},
+                              teacher=teacher, teacher_path=teacher_path, run_info=dict(settings),
+                              progress=not args.no_progress, mesh=mesh,
+                              table=lambda s: summary_table(spec, s, settings), title=title,
+                              plot=plot, time_limit_s=time_left(deadline), name=name,
+                              progress_metrics=plot["metrics"])
+        if done is None:  # out of time: the same command resumes here
+            break
+    return summary

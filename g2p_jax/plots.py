@@ -1,22 +1,24 @@
-"""Learning-curve plots from the ``<routine>.metrics.jsonl`` files of a results folder."""
+"""Learning-curve plots from the ``<routine>.metrics.jsonl`` files of a results folder; the
+caller names the metrics and their axes (a task spec's headline metrics)."""
 
 from __future__ import annotations
 
 import glob
 import json
 import os
+from collections.abc import Mapping, Sequence
 
 import matplotlib
 
 matplotlib.use("Agg")  # files only; no display on servers or CI
 import matplotlib.pyplot as plt  # noqa: E402
 
+# The library routines' colours; a task's other runs bring theirs (``colours``).
 COLOURS = {
     "expert": "black",
     "gridtopix": "tab:blue",
     "gridtopix_then_directpix": "tab:green",
     "directpix": "tab:red",
-    "shortest_path_il": "tab:purple",
 }
 
 
@@ -25,12 +27,23 @@ def load_records(path: str) -> list[dict]:
         return [json.loads(line) for line in f if line.strip()]
 
 
-def plot_learning_curves(results_dir: str, out_path: str, title: str = "",
-                         metrics: tuple[str, ...] = ("spl", "success"),
-                         ylim: tuple[float, float] | None = (-0.02, 1.02)) -> str:
-    """One panel per metric: validation evaluations (markers) and training-episode means
-    (thin lines) against environment steps, one colour per routine; ``ylim`` None for
-    unbounded metrics such as rewards. Returns ``out_path``."""
+def plot_learning_curves(results_dir: str, out_path: str, metrics: Sequence[str], *,
+                         title: str = "",
+                         ylims: Sequence[tuple[float, float] | None] | None = None,
+                         labels: Sequence[str] | None = None,
+                         colours: Mapping[str, str] | None = None) -> str:
+    """One panel per evaluation metric key of ``metrics``: validation evaluations (markers)
+    and training-episode means (``train_<key>``, thin lines) against environment steps, one
+    colour per run (``colours`` by run name, then :data:`COLOURS`). ``ylims``: per metric,
+    the y-axis limits or None (free, e.g. for rewards); default all free. ``labels``: per
+    metric, its axis name (default the key). Returns ``out_path``."""
+    if not metrics:
+        raise ValueError("no metrics to plot")
+    ylims = tuple(ylims) if ylims is not None else (None,) * len(metrics)
+    labels = tuple(labels) if labels is not None else tuple(metrics)
+    if not len(ylims) == len(labels) == len(metrics):
+        raise ValueError("ylims and labels need one entry per metric")
+    colours = {**COLOURS, **(colours or {})}
     files = sorted(glob.glob(os.path.join(results_dir, "*.metrics.jsonl")))
     budgets = []
     fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 4), squeeze=False)
@@ -38,7 +51,7 @@ def plot_learning_curves(results_dir: str, out_path: str, title: str = "",
         routine = os.path.basename(path)[: -len(".metrics.jsonl")]
         records = load_records(path)
         # Runs without a routine colour still draw both their lines in one colour.
-        colour = COLOURS.get(routine, f"C{i}")
+        colour = colours.get(routine, f"C{i}")
         train = [r for r in records if r["kind"] == "train"]
         evals = [r for r in records if r["kind"] == "eval"]
         if train:
@@ -53,11 +66,11 @@ def plot_learning_curves(results_dir: str, out_path: str, title: str = "",
     # The expert may train for many times the pixel routines' budget; a log axis keeps both
     # readable.
     log_x = len(budgets) > 1 and max(budgets) > 3 * min(budgets)
-    for ax, metric in zip(axes[0], metrics, strict=True):
+    for ax, label, ylim in zip(axes[0], labels, ylims, strict=True):
         if log_x:
             ax.set_xscale("log")
         ax.set_xlabel("environment steps" + (" (log scale)" if log_x else ""))
-        ax.set_ylabel(f"{metric} (val: markers, train episodes: faint)")
+        ax.set_ylabel(f"{label} (val: markers, train episodes: faint)")
         if ylim is not None:
             ax.set_ylim(*ylim)
         ax.grid(alpha=0.3)

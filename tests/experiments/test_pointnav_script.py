@@ -22,15 +22,23 @@ def _run_and_check(tmp_path, routines):
     out = os.path.join(results, "pointnav", "test", "terminal")
     with open(os.path.join(out, "summary.json")) as f:
         on_disk = json.load(f)
-    want = {r for routine in routines for r in pointnav.GROUPS.get(routine, (routine,))}
+    want = {r for routine in routines for r in pointnav.SPEC.expand(routine)}
     assert on_disk["routines"].keys() == summary["routines"].keys() == want
     assert "device" in on_disk and "pointnav.py" in on_disk["command"]
+    assert on_disk["devices"] == 1
     for routine, entry in on_disk["routines"].items():
         for label in ("@10%", "@100%"):
             assert 0.0 <= entry[label]["spl"] <= entry[label]["success"] <= 1.0, routine
         assert os.path.exists(os.path.join(out, f"{routine}.metrics.jsonl"))
     taught = want & {"gridtopix", "gridtopix_then_directpix"}
     assert taught and all(on_disk["routines"][r]["teacher"].endswith("expert") for r in taught)
+    if "shortest_path_il" in want:  # GridToPix's distillation from the oracle: no checkpoint
+        assert on_disk["routines"]["shortest_path_il"]["teacher"] is None
+        with open(os.path.join(out, "shortest_path_il.config.json")) as f:
+            train = json.load(f)["train"]
+        assert (train["routine"], train["teacher"]) == ("gridtopix", "oracle")
+    table = open(os.path.join(out, "table.md")).read()
+    assert all(f"| {r} |" in table for r in want)
     assert os.path.getsize(os.path.join(out, "learning_curves.png")) > 10_000
 
 

@@ -22,16 +22,20 @@ def _run_and_check(tmp_path, routines):
     out = os.path.join(results, "predator_prey", "test", "n3", "shaped")
     with open(os.path.join(out, "summary.json")) as f:
         on_disk = json.load(f)
-    want = set(predator_prey.ROUTINES) if routines == ["main"] else set(routines)
+    want = {r for routine in routines for r in predator_prey.SPEC.expand(routine)}
     assert on_disk["routines"].keys() == summary["routines"].keys() == want
+    assert on_disk["devices"] == 1
     for routine, entry in on_disk["routines"].items():
         for label in ("@10%", "@100%"):
-            assert set(entry[label]) == {"reward", "collisions"}, routine
+            assert set(entry[label]) == {"reward", "per-predator", "collisions"}, routine
             ev = entry["evals"][label]
-            # The reported reward is the shaped episode sum: 10 x collisions + the shaping term.
-            assert entry[label]["reward"] == ev["reward_shaped"]
+            # "reward" is the team's: the sum over the 3 predators of their shared reward.
+            assert entry[label]["reward"] == ev["team_return"]
+            assert entry[label]["per-predator"] == ev["return"]
+            assert ev["team_return"] == pytest.approx(3 * ev["return"], rel=1e-5, abs=1e-5)
             assert entry[label]["collisions"] >= 0.0
-            assert ev["reward_shaped"] <= 10 * ev["collisions"]  # the shaping term is <= 0
+            # One predator's shaped reward: 10 x collisions + the shaping term, which is <= 0.
+            assert ev["return"] <= 10 * ev["collisions"] + 1e-5
         assert f"| {routine} |" in open(os.path.join(out, "table.md")).read()
     taught = want & {"gridtopix", "gridtopix_then_directpix"}
     assert taught and all(on_disk["routines"][r]["teacher"].endswith("expert") for r in taught)

@@ -1,0 +1,153 @@
+"""Visual predator-prey (MPE simple_tag on MJX), declared: n predators (``--n``) on the n3
+world of :mod:`g2p_envs.predator_prey` with each preset's image size, the paper's feed-forward
+learners, the grid expert, GridToPix, GridToPix->DirectPix and DirectPix, and the team's episode
+reward (the sum over predators, the paper's measure; issue 27) beside one predator's and the
+collisions."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+from g2p_envs.predator_prey import PRESETS, REWARD_STRUCTURES, PredatorPrey, PredatorPreyConfig
+from g2p_jax.distill import ILConfig
+from g2p_jax.networks import NetConfig
+from g2p_jax.ppo import PPOConfig
+from g2p_jax.routines import TrainConfig
+from g2p_jax.tasks import Metric, PaperNumbers, RoutineSpec, TaskOption, TaskSpec
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainPreset:
+    """Learning-side sizes of a preset (the world is :data:`WORLD_PRESETS`' of the same name)."""
+
+    steps: int  # every routine's budget (env steps; each moves all n predators)
+    expert_steps: int
+    num_envs: int
+    rollout_len: int
+    conv_widths: tuple[int, ...] | None  # None: the paper's 32-64-64
+    feature_size: int = 256
+    mlp_layers: tuple[int, ...] = (128, 128)
+    lr: float = 3e-4
+    il_lr: float = 1e-3
+    num_minibatches: int = 4
+    il_epochs: int = 4
+    eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
+
+
+TRAIN_PRESETS = {
+    # Sized for 2 CPU cores: the expert gets the paper's 3M steps (2 min), the pixel routines
+    # 0.3M with a 32x32 image and quarter-width convs (at 40x40 and half width GridToPix's first
+    # chunk, compile included, ran at 347 steps/s and the next took over 45 s for 28.8k steps).
+    "cpu": TrainPreset(steps=300_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
+                       conv_widths=(8, 16, 16), num_minibatches=2, il_epochs=2,
+                       eval_fracs=(0.1, 0.5, 1.0)),
+    # The cpu preset with the pixel routines at 1M steps (about 3.3x).
+    "cpu-1m": TrainPreset(steps=1_000_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
+                          conv_widths=(8, 16, 16), num_minibatches=2, il_epochs=2,
+                          eval_fracs=(0.1, 0.5, 1.0)),
+    # The paper's: 84x84, Nature-style CNN 32-64-64 (k4 s2), 3M steps.
+    "paper": TrainPreset(steps=3_000_000, expert_steps=3_000_000, num_envs=512, rollout_len=50,
+                         conv_widths=None),
+    # Seconds-long runs for smoke tests.
+    "test": TrainPreset(steps=2 * 8 * 25 * 10, expert_steps=2 * 8 * 25 * 10, num_envs=8,
+                        rollout_len=25, conv_widths=(8, 8, 8), feature_size=16,
+                        mlp_layers=(16,), num_minibatches=2, il_epochs=1,
+                        eval_fracs=(0.1, 1.0)),
+}
+# Per preset, the world (``--n`` sets its number of predators): MPE's n3 world with the
+# preset's image size (32x32 on CPUs, the paper's 84x84) and all 256 evaluation episodes.
+WORLD_PRESETS: dict[str, PredatorPreyConfig] = {
+    "cpu": dataclasses.replace(PRESETS["n3"], image_size=32),
+    "cpu-1m": dataclasses.replace(PRESETS["n3"], image_size=32),
+    "paper": PRESETS["n3"],
+    "test": dataclasses.replace(PRESETS["n3"], image_size=32),
+}
+
+ROUTINES = {
+    "expert": RoutineSpec("expert", "grid"),
+    "gridtopix": RoutineSpec("gridtopix", "pixels"),
+    "gridtopix_then_directpix": RoutineSpec("gridtopix_then_directpix", "pixels"),
+    "directpix": RoutineSpec("directpix", "pixels"),
+}
+
+
+def net_config(view: str, preset: TrainPreset) -> NetConfig:
+    """The paper's feed-forward models: an MLP on the grid vector, the Nature-style CNN
+    (k4 s2 convs, linear 256) on pixels; shared by all predators over the agent axis."""
+    if view == "grid":
+        return NetConfig(encoder="mlp", num_actions=5, vector_keys=("vec",),
+                         mlp_layers=preset.mlp_layers, core="none")
+    return NetConfig(encoder="nature_cnn_k4", num_actions=5, image_key="rgb",
+                     conv_widths=preset.conv_widths, feature_size=preset.feature_size,
+                     core="none")
+
+
+def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int) -> TrainConfig:
+    """The config of the task's routine ``routine`` (a key of :data:`ROUTINES`) on ``preset``;
+    ``steps`` (None: the preset's budget) overrides the budget."""
+    spec = ROUTINES[routine]
+    budget = steps or (preset.expert_steps if routine == "expert" else preset.steps)
+    return TrainConfig(
+        routine=spec.routine, teacher=spec.teacher, total_steps=budget, view=spec.view,
+        net=net_config(spec.view, preset), num_envs=preset.num_envs,
+        rollout_len=preset.rollout_len,
+        # MPE's short episodes: gamma 0.95 (the MPE papers' discount), habitat's other PPO
+        # settings.
+        ppo=PPOConfig(lr=preset.lr, gamma=0.95, num_minibatches=preset.num_minibatches),
+        il=ILConfig(lr=preset.il_lr, num_epochs=preset.il_epochs,
+                    num_minibatches=preset.num_minibatches),
+        eval_fracs=preset.eval_fracs, seed=seed,
+    )
+
+
+def make_env(world: PredatorPreyConfig, options: Mapping[str, Any]) -> PredatorPrey:
+    return PredatorPrey(dataclasses.replace(world, num_predators=options["n"]))
+
+
+def _check_n(n: int) -> str | None:
+    return None if n >= 3 else "--n must be at least 3 (n // 3 prey)"
+
+
+# The paper's table A.3 and appendix text: the shaped structure's team episode reward.
+PAPER = PaperNumbers(by="n", label="paper (shaped)", values={
+    (3, "gridtopix"): {"reward": (48.7,)},
+    (3, "gridtopix_then_directpix"): {"reward": (37.9,)},
+    (3, "directpix"): {"reward": ("no meaningful behaviour",)},
+    (6, "gridtopix"): {"reward": (237.1,)},
+    (6, "directpix"): {"reward": (-70.2,)},
+    (6, "expert"): {"reward": (281.1,)},
+})
+
+SPEC = TaskSpec(
+    name="predator_prey",
+    description="Visual predator-prey (MPE simple_tag on MJX): the grid expert, GridToPix, "
+    "GridToPix->DirectPix and DirectPix, evaluated by the predators' episode reward on fixed "
+    "episodes.",
+    make_env=make_env,
+    world_presets=WORLD_PRESETS,
+    learner_presets=TRAIN_PRESETS,
+    net_config=net_config,
+    train_config=train_config,
+    reward_structures=REWARD_STRUCTURES,
+    routines=ROUTINES,
+    metrics=(
+        # Rewards are shared: the team's is n times one predator's.
+        Metric("reward", "team_return"),
+        Metric("per-predator", "return", plot=False),
+        Metric("collisions", "collisions", fmt=".2f", at=("@100%",)),
+    ),
+    title="Predator-prey n={n}, {preset}, {reward} reward",
+    caption="Predator-prey, n = {n}, {reward} reward, {device}; reward: the team's episode "
+    "reward (summed over the predators), per-predator: one predator's, on the fixed evaluation "
+    "episodes.",
+    default_preset="cpu",
+    default_reward="shaped",
+    groups={"main": tuple(ROUTINES)},
+    teacher_routine="expert",
+    options=(TaskOption("n", int, 3, "number of predators (prey: n // 3)", path="n{}",
+                        check=_check_n),),
+    paper=PAPER,
+    eval_split="val",
+)

@@ -1,0 +1,213 @@
+"""g2p_jax.tasks and the shared experiment main: every registered task spec is well-formed, a
+toy spec runs through :func:`g2p_jax.experiment.main` (teacher routine, policy and oracle
+teachers, files named by the spec's routine names), and bad specs or arguments fail clearly
+before anything is computed."""
+
+import dataclasses
+import json
+import os
+
+import pytest
+from toy_env import REWARD, Toy
+
+from g2p_jax import experiment
+from g2p_jax.networks import NetConfig
+from g2p_jax.routines import TrainConfig
+from g2p_jax.tasks import Metric, PaperNumbers, RoutineSpec, TaskOption, TaskSpec, check_task
+from g2p_tasks import TASKS
+
+# ---------------------------------------------------------------------------------------------
+# A toy task: the teacher routine is not called "expert", a routine name differs from its
+# library routine, and a task option makes a folder, so nothing in the main may assume
+# PointNav's names.
+TOY_ROUTINES = {
+    "grid_rl": RoutineSpec("expert", "grid"),
+    "student": RoutineSpec("gridtopix", "pixels"),
+    "oracle_il": RoutineSpec("gridtopix", "pixels", teacher="oracle", colour="tab:purple"),
+}
+
+
+def _toy_train_config(routine, preset, steps, seed):
+    spec = TOY_ROUTINES[routine]
+    key = "vec" if spec.view == "grid" else "img"
+    # 10 chunks of one update of 8 envs x 8 steps: evaluations at 10% and 100%.
+    return TrainConfig(routine=spec.routine, teacher=spec.teacher, view=spec.view,
+                       total_steps=steps or preset, num_envs=8, rollout_len=8,
+                       net=NetConfig(encoder="mlp", num_actions=4, vector_keys=(key,),
+                                     hidden_size=8),
+                       num_chunks=10, eval_fracs=(0.1, 1.0), seed=seed)
+
+
+def _toy_spec(**changes):
+    built = []
+
+    def make_env(world, options):
+        built.append(options)
+        return Toy(length=options["length"], **world)
+
+    fields = dict(
+        name="toy", description="a toy task", make_env=make_env,
+        world_presets={"test": {"num_actions": 4}}, learner_presets={"test": 8 * 8 * 10},
+        net_config=lambda view, preset: NetConfig(encoder="mlp", num_actions=4),
+        train_config=_toy_train_config, reward_structures={"terminal": REWARD},
+        routines=TOY_ROUTINES,
+        metrics=(Metric("right", "success", label="Right", scale=100.0, ylim=(0.0, 1.0)),
+                 Metric("right_at_end", "success", fmt=".3f", at=("@100%",), plot=False)),
+        title="Toy {preset}, length {length}", caption="Toy, {preset}, {device}.",
+        default_preset="test", default_reward="terminal", groups={"main": ("grid_rl", "student")},
+        teacher_routine="grid_rl",
+        options=(TaskOption("length", int, 8, "episode length", path="len{}",
+                            check=lambda v: None if v > 0 else "--length must be positive"),),
+        paper=PaperNumbers(by="length", values={(8, "student"): {"right": (12.5, "n/a")}}),
+    )
+    fields.update(changes)
+    return TaskSpec(**fields), built
+
+
+def test_a_toy_spec_runs_every_routine_through_the_shared_main(tmp_path):
+    spec, built = _toy_spec()
+    results, runs = tmp_path / "results", tmp_path / "runs"
+    summary = experiment.main(spec, ["--routine", "all", "--results", str(results),
+                                     "--runs", str(runs), "--no-progress"])
+    out = results / "toy" / "test" / "len8" / "terminal"
+    assert built == [{"length": 8}]  # one env, with the option's default
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert list(on_disk["routines"]) == list(summary["routines"]) == list(TOY_ROUTINES)
+    assert on_disk["devices"] == 1 and on_disk["command"].startswith("python experiments/toy.py")
+    for name, entry in on_disk["routines"].items():
+        assert (out / f"{name}.metrics.jsonl").exists() and (out / f"{name}.config.json").exists()
+        for label in ("@10%", "@100%"):
+            assert entry[label] == {"right": entry["evals"][label]["success"],
+                                    "right_at_end": entry["evals"][label]["success"]}
+    # The policy teacher is the teacher routine's run; the oracle needs none.
+    assert on_disk["routines"]["student"]["teacher"] == str(runs / "toy/test/len8/terminal/grid_rl")
+    assert on_disk["routines"]["oracle_il"]["teacher"] is None
+    saved = json.loads((out / "oracle_il.config.json").read_text())
+    assert (saved["train"]["routine"], saved["train"]["teacher"]) == ("gridtopix", "oracle")
+    assert saved["length"] == 8 and saved["preset"] == "test"  # the settings are recorded
+    assert os.path.isdir(runs / "toy/test/len8/terminal/oracle_il/checkpoints")
+    # The table: the spec's caption, its metrics scaled and formatted, the paper's numbers.
+    table = (out / "table.md").read_text().splitlines()
+    assert table[0].startswith("Toy, test, cpu")
+    assert table[2] == ("| routine | Right @10% / @100% | right_at_end @100% | env steps | "
+                        "wall time | paper: Right |")
+    rows = {line.split(" | ")[0][2:]: line for line in table[4:]}
+    assert list(rows) == list(TOY_ROUTINES)
+    student = on_disk["routines"]["student"]
+    assert rows["student"].startswith(
+        f"| student | {100 * student['@10%']['right']:.1f} / {100 * student['@100%']['right']:.1f}"
+        f" | {student['@100%']['right_at_end']:.3f} | 0.00M |")
+    assert rows["student"].endswith("| 12.5 / n/a |") and rows["grid_rl"].endswith("| - |")
+    assert (out / "learning_curves.png").stat().st_size > 10_000
+
+
+def test_bad_arguments_fail_before_the_env_is_built(tmp_path):
+    spec, built = _toy_spec()
+    common = ["--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs")]
+    # A student without its teacher's run (nor --teacher, nor the teacher earlier in the list).
+    with pytest.raises(SystemExit, match="student needs a teacher: run --routine grid_rl"):
+        experiment.main(spec, ["--routine", "student", *common])
+    for bad in (["--routine", "expert"], ["--length", "0"], ["--preset", "paper"],
+                ["--steps", "0"]):
+        with pytest.raises(SystemExit) as err:
+            experiment.main(spec, [*bad, *common])
+        assert err.value.code == 2, bad  # argparse's usage error
+    assert built == [] and not (tmp_path / "results").exists()
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(teacher_routine="student"), "must be a routine that needs no teacher"),
+    (dict(groups={"main": ("grid_rl", "nope")}), "unknown routines"),
+    (dict(groups={"all": ("grid_rl",)}), "group name 'all' is taken"),
+    (dict(routines={"student": TOY_ROUTINES["student"], "grid_rl": TOY_ROUTINES["grid_rl"]}),
+     "comes before its teacher"),
+    (dict(default_preset="paper"), "default preset"),
+    (dict(learner_presets={"test": 640, "other": 640}), "differ"),
+    (dict(title="Toy {colour}"), "unknown setting"),
+    (dict(options=(TaskOption("seed", int, 0, "clash"),)), "clash"),
+    (dict(metrics=(Metric("right", "success"), Metric("right", "success"))), "unique"),
+    (dict(paper=PaperNumbers(by="length", values={(8, "student"): {"wrong": (1.0,)}})),
+     "unknown routine or metric"),
+    (dict(paper=PaperNumbers(by="colour", values={})), "not a setting"),
+])
+def test_a_malformed_spec_is_refused_when_declared(change, message):
+    with pytest.raises(ValueError, match=message):
+        _toy_spec(**change)
+
+
+def test_malformed_routines_and_metrics_are_refused():
+    with pytest.raises(ValueError, match="unknown library routine"):
+        RoutineSpec("shortest_path_il", "pixels")
+    with pytest.raises(ValueError, match="imitates no teacher"):
+        RoutineSpec("expert", "grid", teacher="oracle")
+    with pytest.raises(ValueError, match="unknown teacher kind"):
+        RoutineSpec("gridtopix", "pixels", teacher="human")
+    with pytest.raises(ValueError, match="must be among"):
+        Metric("spl", "spl", at=("@50%",))
+    with pytest.raises(ValueError):
+        Metric("spl", "spl", fmt=".1q")
+
+
+def test_a_train_config_that_contradicts_its_routine_is_refused():
+    def wrong_view(routine, preset, steps, seed):
+        return dataclasses.replace(_toy_train_config(routine, preset, steps, seed), view="grid")
+
+    spec, _ = _toy_spec(train_config=wrong_view)
+    assert spec.config("test", "grid_rl").view == "grid"
+    with pytest.raises(ValueError, match="train_config\\('student'\\)"):
+        spec.config("test", "student")
+
+
+def test_check_task_names_a_metric_the_evaluation_lacks():
+    spec, _ = _toy_spec(metrics=(Metric("spl", "spl"),), paper=None)
+    with pytest.raises(ValueError, match=r"metrics \['spl'\] are not evaluation metrics"):
+        check_task(spec, "test")
+    check_task(_toy_spec()[0], "test")
+
+
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_every_registered_task_is_well_formed(name):
+    spec = TASKS[name]
+    assert spec.name == name and os.path.exists(spec.script)
+    # Every preset's configs build and agree with the routines' declarations (no env built).
+    for preset in spec.learner_presets:
+        for routine in spec.routines:
+            cfg = spec.config(preset, routine)
+            assert cfg.net == spec.net_config(cfg.view, spec.learner_presets[preset])
+    # The test preset's env has every routine's view and every headline metric (abstractly).
+    check_task(spec, "test")
+
+
+def test_pointnav_declares_the_shortest_path_baseline_as_an_oracle_teacher():
+    spec = TASKS["pointnav"]
+    cfg = spec.config("test", "shortest_path_il")
+    assert (cfg.routine, cfg.teacher, cfg.view) == ("gridtopix", "oracle", "pixels")
+    assert spec.expand("all") == ("expert", "gridtopix", "gridtopix_then_directpix",
+                                  "directpix", "shortest_path_il")
+    assert spec.expand("main") == ("expert", "gridtopix", "directpix")
+
+
+def test_the_pointnav_table_is_the_papers_layout():
+    spec = TASKS["pointnav"]
+    entry = {"@10%": {"spl": 0.1234, "success": 0.5}, "@100%": {"spl": 0.25, "success": 1.0},
+             "env_steps": 2_500_000, "wall_seconds": 90.0}
+    summary = {"device": "cpu", "routines": {"gridtopix": entry, "shortest_path_il": entry}}
+    table = experiment.summary_table(spec, summary, spec.settings("test", "shaped"))
+    assert table == (
+        "PointNav, test preset, shaped reward, cpu; ours on our procedural val scenes, the "
+        "paper's on Gibson val (x100).\n\n"
+        "| routine | SPL @10% / @100% | Success @10% / @100% | env steps | wall time | "
+        "paper: SPL | paper: Success |\n"
+        "|---|---|---|---|---|---|---|\n"
+        "| gridtopix | 12.3 / 25.0 | 50.0 / 100.0 | 2.50M | 1.5 min | 57.6 / 69.0 | "
+        "77.5 / 86.4 |\n"
+        "| shortest_path_il | 12.3 / 25.0 | 50.0 / 100.0 | 2.50M | 1.5 min | 30.1 / 68.7 | "
+        "35.5 / 76.7 |\n")
+
+
+def test_predator_prey_paths_and_headline_metrics():
+    spec = TASKS["predator_prey"]
+    assert spec.path(spec.settings("cpu", "shaped", {"n": 6})) == "predator_prey/cpu/n6/shaped"
+    assert {m.name: m.key for m in spec.metrics} == {
+        "reward": "team_return", "per-predator": "return", "collisions": "collisions"}

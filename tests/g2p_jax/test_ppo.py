@@ -62,14 +62,29 @@ def test_ppo_learns_the_toy_task_and_compiles_once():
     assert int(state.update) == 40
 
 
-def test_a2c_is_a_ppo_special_case():
-    cfg = PPOConfig.a2c(lr=1e-3)
-    assert (cfg.num_epochs, cfg.num_minibatches, cfg.linear_decay) == (1, 1, False)
+def test_a2c_learns_the_toy_task():
+    # A2C is PPO with one pass over one minibatch and no ratio clip; a feed-forward MLP
+    # expert trained that way must learn the cue -> (cue + shift) % 4 mapping.
     env = wrap_for_training(Toy(), REWARD)
-    trainer = Trainer(_toy_config(ppo=cfg), env)
-    state = trainer.init(jax.random.PRNGKey(0), env.default_params)
-    state, metrics = trainer.chunk(0)(state, env.default_params, None)
-    assert float(metrics["clip_frac"]) == 0.0
+    params = env.default_params
+    cfg = _toy_config(
+        total_steps=32 * 16 * 40,
+        net=NetConfig(encoder="mlp", num_actions=4, vector_keys=("vec",), mlp_layers=(32,),
+                      core="none"),
+        ppo=PPOConfig.a2c(lr=1e-2, entropy_coef=0.0),
+    )
+    trainer = Trainer(cfg, env)
+    state = trainer.init(jax.random.PRNGKey(0), params)
+    successes, clip_fracs = [], []
+    for i in range(cfg.num_chunks):
+        state, metrics = trainer.chunk(i)(state, params, None)
+        successes.append(float(metrics["success_sum"] / metrics["episodes"]))
+        clip_fracs.append(float(metrics["clip_frac"]))
+    # Chance is 1 in 4 actions right.
+    assert successes[0] < 0.5
+    assert successes[-1] > 0.8
+    assert max(clip_fracs) == 0.0  # the ratio clip never binds
+    assert int(state.update) == 40
 
 
 def test_pure_train_vmaps_over_seeds():

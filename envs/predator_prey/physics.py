@@ -16,8 +16,8 @@ Contacts differ: MPE pushes overlapping discs apart with a stiff penalty force
 (100 * 0.001 * softplus(-(dist - r1 - r2) / 0.001)); MuJoCo uses soft constraints whose time
 constant must be at least 2 dt to be stable at dt = 0.1, so its contacts are softer. Only
 explicit frictionless contact pairs (agent-agent and agent-landmark) are checked, with few
-solver iterations. The difference is measured against JaxMARL in the tests and stated in the
-README.
+solver iterations. The difference is measured against JaxMARL in the tests and stated in
+results/predator_prey/README.md.
 """
 
 from __future__ import annotations

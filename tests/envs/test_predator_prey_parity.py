@@ -1,7 +1,7 @@
 """Parity of our MJX predator-prey physics with JaxMARL's MPE_simple_tag_v3, an independent
 pure-JAX implementation of MPE (test-only dependency).
 
-Facts checked (and stated in the README):
+Facts checked (and stated in results/predator_prey/README.md):
 - JaxMARL moves positions with the velocity from before the step (``p += v dt`` first), MPE's
   core.py (and our model) with the velocity after it. Velocities therefore agree step by step
   and our positions at step t are JaxMARL's at step t + 1.

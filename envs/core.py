@@ -14,6 +14,10 @@ Rewards: an env never decides which reward structure is used. It reports the thr
 the paper's constants from appendix table A.1, defined next to each task) turns them into the
 scalar reward. :class:`EpisodeStats` applies the structure and accumulates episode statistics;
 :class:`AutoReset` restarts finished episodes and keeps the final state visible.
+
+:class:`Env` declares every hook the library calls (fixed evaluation episodes and the task's
+oracle are optional, flagged by ``has_eval_episodes`` / ``has_oracle``);
+:func:`g2p_envs.testing.check_env` checks a task against these contracts.
 """
 
 from __future__ import annotations

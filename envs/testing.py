@@ -6,6 +6,12 @@
     from g2p_envs.testing import check_env
     check_env(MyTask(cfg), num_steps=4)
 
+How: shapes and dtypes are traced first (``jax.eval_shape``); then the rollout runs eagerly on
+the bare env (restarting a finished episode on the keys :class:`~g2p_envs.core.AutoReset`
+uses), and once more as the library runs it, as one ``jit(vmap(...))`` program each of the
+wrapped env's ``reset``, ``step`` and views over a small batch: row 0 repeats the eager
+rollout, the last row repeats row 0, the rows between take every action with every agent.
+
 The contracts (their names, as they appear in messages, are the ``CONTRACTS`` constants):
 
 - ``static fields``: ``num_agents``, ``num_actions``, ``max_steps`` positive ints,
@@ -13,7 +19,7 @@ The contracts (their names, as they appear in messages, are the ``CONTRACTS`` co
 - ``reset/step trace``: ``reset(key, params)`` and ``step(key, state, int32[num_agents],
   params)`` trace and return ``(state, TimeStep)``.
 - ``TimeStep fields``: ``reward_parts`` f32[num_agents] each, ``terminated``/``truncated``
-  bool[], ``time_frac`` f32[] in [0, 1] (up to the episode's end), ``reward`` f32[num_agents],
+  bool[], ``time_frac`` f32[] in [0, 1], ``reward`` f32[num_agents],
   ``metrics`` a dict of f32[]; reset's TimeStep has zero reward parts, is not done and has
   ``time_frac`` 0.
 - ``metric keys identical in reset and step``: for the bare env and the wrapped one.
@@ -24,13 +30,15 @@ The contracts (their names, as they appear in messages, are the ``CONTRACTS`` co
 - ``leading num_agents axis``: every view leaf is shaped ``[num_agents, ...]``.
 - ``same key -> same trajectory``: the eager rollout, run again with the same keys and
   actions, is bit-identical (no stored or global randomness, no Python side effects).
-- ``jit == no jit``: jitted ``reset``, ``step`` and every view match the eager ones on the same
-  inputs, at every step of the rollout.
-- ``one trace per jit``: over the rollout each of them is traced once (a state leaf whose
-  shape, dtype or weak type changes from call to call retraces every step).
-- ``vmap over keys``: ``jit(vmap(reset/step/view))`` over a small batch of keys (each action
-  taken by every agent somewhere in the batch) matches the per-key results.
-- ``finite values``: no NaN or infinity in states, TimeSteps or views.
+- ``jit == no jit``: row 0 of the jitted ``reset``, ``step`` and every view matches the eager
+  rollout at every step (``reset_eval`` too).
+- ``one trace per jit``: over the rollout each jitted function is traced once (a state leaf
+  whose shape, dtype or weak type changes from call to call retraces every step); the message
+  names the leaf.
+- ``vmap over keys``: the vmapped functions run, and a row does not depend on the others (the
+  last row, on row 0's keys and actions, equals row 0).
+- ``finite values``: no NaN or infinity in states, TimeSteps or views, whichever action any
+  agent takes.
 - ``auto-reset``: under ``wrap_for_training`` the step that ends an episode carries the
   finished episode: ``ts.final_state`` is the state before the reset, ``ts.reward`` and
   ``ts.metrics`` are the finishing step's (``return``, ``team_return`` and ``length`` those of
@@ -39,11 +47,12 @@ The contracts (their names, as they appear in messages, are the ``CONTRACTS`` co
 - ``fixed evaluation episodes`` (when ``has_eval_episodes``): ``num_eval_episodes`` a positive
   int; the same index gives the same state, eagerly, jitted and vmapped; its states and metric
   keys are those of ``reset``; the wrapped env provides ``reset_eval`` too.
-- ``oracle action`` (when ``has_oracle``): int32[num_agents] in ``[0, num_actions)``, jit ==
-  no jit.
+- ``oracle action`` (when ``has_oracle``): int32[num_agents] in ``[0, num_actions)`` on the
+  rollout's states.
 
-It costs one compile of each of ``reset``, ``step`` and the views, jitted, vmapped and
-wrapped, plus an eager rollout of ``num_steps`` steps: keep ``num_steps`` small.
+It costs one compile each of the wrapped ``reset``, ``step`` and views (plus ``reset_eval`` and
+``oracle_action``) and an eager rollout of ``num_steps + 1`` steps: keep ``num_steps`` small
+(eager execution of a physics step is slow).
 """
 
 from __future__ import annotations
@@ -58,7 +67,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from g2p_envs.core import AutoReset, Env, RewardParts, RewardStructure, TimeStep, wrap_for_training
+from g2p_envs.core import Env, RewardParts, RewardStructure, TimeStep, wrap_for_training
 
 STATIC = "static fields"
 TRACE = "reset/step trace"
@@ -120,11 +129,13 @@ def check_env(
             ``params`` with a short step limit), else the auto-reset contract cannot be
             checked and a ``ValueError`` says so.
         structure: the reward structure of the wrapped env (default one weighing every part).
-        wrap: builds the wrapped env (default :func:`~g2p_envs.core.wrap_for_training`).
+        wrap: builds the wrapped env (default :func:`~g2p_envs.core.wrap_for_training`); it
+            must auto-reset like :class:`~g2p_envs.core.AutoReset` (whose ``split_key`` names
+            the keys of the inner step and reset), the layers below passing the key through.
         eval_split: the split of the fixed-episode checks.
-        batch_size: at least this many keys in the vmap check (and at least ``num_actions``).
-        rtol, atol: tolerance of the jit / vmap comparisons of float leaves (integer and bool
-            leaves must match exactly).
+        batch_size: the compiled rollout runs ``max(batch_size, num_actions) + 2`` rows.
+        rtol, atol: tolerance of the compiled-against-eager comparisons (as in
+            ``chex.assert_trees_all_close``; small integers and bools must match exactly).
 
     Raises:
         EnvContractError: a contract is broken; the message names it and says where.
@@ -138,16 +149,18 @@ def check_env(
     c.abstract()
     c.eager_rollout()
     c.determinism()
-    c.jit_and_traces()
-    c.vmap()
-    c.auto_reset()
+    c.compiled_rollout()
     c.eval_episodes_compiled()
     c.oracle_compiled()
 
 
 class _Checker:
-    def __init__(self, env, params, views, num_steps, key, actions, structure, wrap, eval_split,
-                 batch_size, rtol, atol):
+    """The state of one :func:`check_env` run; each method checks a group of contracts."""
+
+    def __init__(self, env: Env, params: Any, views: Sequence[str] | None, num_steps: int,
+                 key: jax.Array | None, actions: jax.Array | None,
+                 structure: RewardStructure | None, wrap: Callable[[Env, RewardStructure], Env],
+                 eval_split: str, batch_size: int, rtol: float, atol: float):
         self.env = env
         self.name = type(env).__name__
         self.params = env.default_params if params is None else params
@@ -322,33 +335,43 @@ class _Checker:
             self.fail(METRIC_KEYS, f"{what}: only in reset: {sorted(reset - step)}, only in step: "
                                    f"{sorted(step - reset)}")
 
-    def rollout(self, steps: int) -> list[tuple[Any, TimeStep]]:
-        """Eager: [(state_t, ts_t)] for t = 0 (reset) .. steps."""
+    def rollout(self, steps: int) -> tuple[tuple[Any, TimeStep], list[Any]]:
+        """Eager, with auto-reset semantics on AutoReset's keys: (reset's (state, TimeStep),
+        [(stepped state, its TimeStep, the next state: a fresh episode's if it ended)])."""
         env, params = self.env, self.params
-        out = [env.reset(self.reset_key, params)]
+        first = env.reset(self.reset_key, params)
+        state, out = first[0], []
         for t in range(steps):
-            out.append(env.step(self.step_keys[t], out[-1][0], self.actions[t], params))
-        return out
+            key_step, key_reset = self.split_key(self.step_keys[t])
+            stepped, ts = env.step(key_step, state, self.actions[t], params)
+            state = env.reset(key_reset, params)[0] if bool(ts.done) else stepped
+            out.append((stepped, ts, state))
+        return first, out
 
     def eager_rollout(self) -> None:
+        split_key = getattr(self.wrapped, "split_key", None)
+        if split_key is None:
+            raise ValueError(f"check_env: the wrapped env ({type(self.wrapped).__name__}) "
+                             "must auto-reset like AutoReset (its split_key names the keys)")
+        self.split_key = split_key
         with self.contract(TRACE, "the eager rollout"):
-            self.traj = self.rollout(self.num_steps)
+            self.first, self.traj = self.rollout(self.num_steps)
+            # states[t]: the state before step t + 1 (states[0] from reset).
+            self.states = [self.first[0]] + [nxt for _, _, nxt in self.traj]
             self.obs = [{v: self.env.view(v, s, self.params) for v in self.views}
-                        for s, _ in self.traj]
-        ts0 = self.traj[0][1]
+                        for s in self.states]
+        ts0 = self.first[1]
         with self.contract(TIMESTEP, "reset's TimeStep"):
             assert not bool(ts0.terminated) and not bool(ts0.truncated), "reset is done"
             chex.assert_trees_all_equal(ts0.reward_parts, RewardParts.zeros(self.env.num_agents))
             assert float(ts0.time_frac) == 0.0, f"time_frac is {float(ts0.time_frac)}, not 0"
-        for t, (_, ts) in enumerate(self.traj):
+        for t, (_, ts, _) in enumerate(self.traj):
             frac = float(ts.time_frac)
             if not 0.0 <= frac <= 1.0:
-                self.fail(TIMESTEP, f"step {t}: time_frac {frac} is outside [0, 1]")
-            if bool(ts.done):
-                break  # stepping on past an episode's end is the wrappers' business
+                self.fail(TIMESTEP, f"step {t + 1}: time_frac {frac} is outside [0, 1]")
         with self.contract(FINITE, "the eager rollout"):
-            chex.assert_tree_all_finite((self.traj, self.obs))
-        if not any(bool(ts.done) for _, ts in self.traj):
+            chex.assert_tree_all_finite((self.first, self.traj, self.obs))
+        if not any(bool(ts.done) for _, ts, _ in self.traj):
             self.no_episode_end()
 
     def no_episode_end(self) -> None:
@@ -359,17 +382,36 @@ class _Checker:
 
     def determinism(self) -> None:
         # One step suffices to catch stored or global randomness; eager steps can be slow.
-        steps = 1
-        with self.contract(DETERMINISM, f"the eager rollout's first {steps} steps, run again"):
-            chex.assert_trees_all_equal(self.rollout(steps), self.traj[: steps + 1])
+        with self.contract(DETERMINISM, "reset and the first step of the eager rollout, run "
+                                        "again"):
+            chex.assert_trees_all_equal(self.rollout(1), (self.first, self.traj[:1]))
         if self.env.has_eval_episodes:
             with self.contract(EVAL, "eager reset_eval(0), twice"):
                 self.eval_first = self.reset_eval(self.eval_index[0], self.params)
                 chex.assert_trees_all_equal(self.reset_eval(self.eval_index[0], self.params),
                                             self.eval_first)
 
-    def jit_and_traces(self) -> None:
-        env, params = self.env, self.params
+    def compiled_rollout(self) -> None:
+        """The scripted rollout, jitted, vmapped and wrapped, in one program per function.
+
+        Batch row 0 follows the eager rollout (its keys and actions); the last row repeats
+        row 0 (a row must not depend on the others); the rows between take every action with
+        every agent, on other keys.
+        """
+        env, params, wrapped = self.env, self.params, self.wrapped
+        n, a = env.num_agents, env.num_actions
+        b = max(self.batch_size, a) + 2
+        unwrap = wrapped.unwrap_state
+
+        def rows(first: jax.Array, others: jax.Array) -> jax.Array:
+            return jnp.concatenate([first[None], others, first[None]])
+
+        others = jax.random.split(jax.random.fold_in(self.key, 1), (self.num_steps + 1, b - 2))
+        reset_keys = rows(self.reset_key, others[0])
+        step_keys = [rows(self.step_keys[t], others[t + 1]) for t in range(self.num_steps)]
+        spread = jnp.arange(b - 2)[:, None] + jnp.arange(n)[None]
+        actions = [rows(self.actions[t], ((spread + t) % a).astype(jnp.int32))
+                   for t in range(self.num_steps)]
         calls: dict[str, list[Any]] = {}
 
         def counted(name: str, fn: Callable, argnames: tuple[str, ...]) -> Callable:
@@ -378,119 +420,92 @@ class _Checker:
                 types = jax.tree.map(_typeof, dict(zip(argnames, args, strict=True)))
                 calls.setdefault(name, []).append(types)
                 return fn(*args)
-            return traced
+            return jax.jit(traced)
 
-        self.jit_reset = jax.jit(counted("reset", env.reset, ("key", "params")))
-        self.jit_step = jax.jit(counted("step", env.step, ("key", "state", "action", "params")))
-        self.jit_views = {
-            v: jax.jit(counted(f"view {v!r}", functools.partial(env.view, v), ("state", "params")))
-            for v in self.views
-        }
-        with self.contract(JIT, "reset"):
-            self.close(self.jit_reset(self.reset_key, params), self.traj[0])
-        for t in range(len(self.traj)):
-            state = self.traj[t][0]
-            if t < self.num_steps:
-                with self.contract(JIT, f"step {t + 1}"):
-                    got = self.jit_step(self.step_keys[t], state, self.actions[t], params)
-                    self.close(got, self.traj[t + 1])
-            for v, fn in self.jit_views.items():
-                with self.contract(JIT, f"view {v!r} of state {t}"):
-                    self.close(fn(state, params), self.obs[t][v])
-        for name, traces in calls.items():
-            if len(traces) > 1:
-                changed = _changed_types(traces[0], traces[1])
-                self.fail(TRACES, f"{name} was traced {len(traces)} times in a rollout of "
-                                  f"{self.num_steps} steps; its argument types changed: "
-                                  f"{changed or 'none (a Python side effect?)'}")
+        reset = counted("reset", jax.vmap(wrapped.reset, in_axes=(0, None)), ("key", "params"))
+        step = counted("step", jax.vmap(wrapped.step, in_axes=(0, 0, 0, None)),
+                       ("key", "state", "action", "params"))
+        views = {v: counted(f"view {v!r}", jax.vmap(functools.partial(wrapped.view, v),
+                                                    in_axes=(0, None)), ("state", "params"))
+                 for v in self.views}
+        bare_keys = list(self.first[1].metrics)
 
-    def vmap(self) -> None:
-        env, params, n, a = self.env, self.params, self.env.num_agents, self.env.num_actions
-        b = max(self.batch_size, a)
-        keys = jax.random.split(jax.random.fold_in(self.key, 1), 2 * b)
-        reset_keys, step_keys = keys[:b], keys[b:]
-        # Agent j of batch row i takes (i + j) % num_actions: every action, for every agent.
-        actions = (jnp.arange(b)[:, None] + jnp.arange(n)[None]) % a
-        actions = actions.astype(jnp.int32)
+        def bare(ts: TimeStep) -> tuple:
+            # The bare env's part of a wrapped TimeStep.
+            return (ts.reward_parts, ts.terminated, ts.truncated, ts.time_frac,
+                    {k: ts.metrics[k] for k in bare_keys})
 
-        def batched(reset_keys, step_keys, actions, params):
-            # One program for the whole batch check: one compile instead of 2 + len(views).
-            states, ts0 = jax.vmap(env.reset, in_axes=(0, None))(reset_keys, params)
-            stepped = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                step_keys, states, actions, params)
-            obs = {v: jax.vmap(functools.partial(env.view, v), in_axes=(0, None))(
-                stepped[0], params) for v in self.views}
-            return states, ts0, stepped, obs
+        def check_views(t: int, state: Any) -> None:
+            for v, fn in views.items():
+                with self.contract(VMAP, f"jit(vmap(view {v!r})) of state {t}"):
+                    obs = fn(state, params)
+                with self.contract(JIT, f"jit(vmap(view {v!r})) of state {t}, row 0, against "
+                                        "the eager view"):
+                    self.close(_take(0, obs), self.obs[t][v])
+                with self.contract(VMAP, f"view {v!r} of state {t}: the last row against row 0"):
+                    chex.assert_trees_all_equal(_take(-1, obs), _take(0, obs))
+                with self.contract(FINITE, f"view {v!r} of state {t}"):
+                    chex.assert_tree_all_finite(obs)
 
-        with self.contract(VMAP, "jit of vmap(reset), vmap(step) and vmap(view)"):
-            states, ts0, stepped, obs = jax.jit(batched)(reset_keys, step_keys, actions, params)
-        with self.contract(FINITE, f"steps taking each of the {a} actions"):
-            chex.assert_tree_all_finite((stepped, obs))
-        for i in range(b):
-            with self.contract(VMAP, f"reset of key {i} against jit(vmap(reset))"):
-                self.close(_take(i, (states, ts0)), self.jit_reset(reset_keys[i], params))
-            with self.contract(VMAP, f"step of key {i} against jit(vmap(step))"):
-                self.close(_take(i, stepped), self.jit_step(
-                    step_keys[i], _take(i, states), actions[i], params))
-            for v, fn in self.jit_views.items():
-                with self.contract(VMAP, f"view {v!r} of key {i} against jit(vmap(view))"):
-                    self.close(_take(i, obs[v]), fn(_take(i, stepped[0]), params))
-
-    def auto_reset(self) -> None:
-        params, wrapped = self.params, self.wrapped
-        with self.contract(AUTO_RESET, "the wrapped reset"):
-            state, _ = wrapped.reset(self.reset_key, params)  # eager: cheaper than a compile
-            step = jax.jit(wrapped.step)
-        rewards, length, ends = [], 0, 0
+        with self.contract(VMAP, "jit(vmap(reset)) of the wrapped env"):
+            state, ts = reset(reset_keys, params)
+        with self.contract(JIT, "jit(vmap(reset)), row 0, against the eager reset"):
+            self.close(_take(0, (unwrap(state), bare(ts))), (self.first[0], bare(self.first[1])))
+        check_views(0, state)
+        episode_return = jnp.zeros((b, n), jnp.float32)
+        episode_length = np.zeros(b)
         for t in range(self.num_steps):
-            key, action = self.step_keys[t], self.actions[t]
             where = f"step {t + 1}"
-            with self.contract(AUTO_RESET, where):
-                new_state, ts = step(key, state, action, params)
-                assert ts.final_state is not None, "ts.final_state is None"
-            rewards.append(ts.reward)
-            length += 1
-            if not bool(ts.done):
-                with self.contract(AUTO_RESET, f"{where} (no episode end): ts.final_state "
-                                               "against the returned state"):
-                    chex.assert_trees_all_equal(ts.final_state, new_state)
-            else:
-                ends += 1
-                episode = jnp.stack(rewards).sum(0)
-                want = {"length": float(length), "return": float(jnp.mean(episode)),
-                        "team_return": float(jnp.sum(episode))}
+            stepped, eager_ts, eager_next = self.traj[t]
+            with self.contract(VMAP, f"jit(vmap(step)) of the wrapped env, {where}"):
+                new_state, ts = step(step_keys[t], state, actions[t], params)
+                assert ts.final_state is not None, "the wrapped step's final_state is None"
+            with self.contract(FINITE, f"{where}, every action taken by every agent"):
+                chex.assert_tree_all_finite((new_state, ts))
+            with self.contract(JIT, f"{where}, row 0, against the eager step"):
+                self.close(_take(0, bare(ts)), bare(eager_ts))
+            with self.contract(VMAP, f"{where}: the last row against row 0"):
+                chex.assert_trees_all_equal(_take(-1, (new_state, ts)), _take(0, (new_state, ts)))
+            done = np.asarray(ts.done)
+            with self.contract(AUTO_RESET, f"{where}, row 0: ts.final_state against the state "
+                                           "the step reached (before any reset)"):
+                self.close(_take(0, unwrap(ts.final_state)), stepped)
+            with self.contract(AUTO_RESET, f"{where}, row 0: ts.reward against the reward "
+                                           "structure of the step"):
+                self.close(ts.reward[0], self.structure(eager_ts))
+            with self.contract(AUTO_RESET if done[0] else JIT,
+                               f"{where}, row 0: the returned state against "
+                               + ("a fresh episode" if done[0] else "the eager step's")):
+                self.close(_take(0, unwrap(new_state)), eager_next)
+            episode_return = episode_return + ts.reward
+            episode_length += 1
+            for i in range(b):
+                if not done[i]:
+                    with self.contract(AUTO_RESET, f"{where}, row {i} (no episode end): "
+                                                   "ts.final_state against the returned state"):
+                        chex.assert_trees_all_equal(_take(i, ts.final_state),
+                                                    _take(i, new_state))
+                    continue
+                want = {"length": episode_length[i],
+                        "return": float(jnp.mean(episode_return[i])),
+                        "team_return": float(jnp.sum(episode_return[i]))}
                 for k, v in want.items():
                     if k in ts.metrics:
-                        with self.contract(AUTO_RESET, f"{where} ends an episode: "
+                        with self.contract(AUTO_RESET, f"{where}, row {i} ends an episode: "
                                                        f"metrics[{k!r}] of the finished one"):
-                            np.testing.assert_allclose(float(ts.metrics[k]), v, **self.tol)
-                if isinstance(wrapped, AutoReset):
-                    self.episode_end(wrapped, key, state, action, new_state, ts, where)
-                rewards, length = [], 0
+                            np.testing.assert_allclose(float(ts.metrics[k][i]), v, **self.tol)
+            episode_return = jnp.where(done[:, None], 0.0, episode_return)
+            episode_length[done] = 0
+            check_views(t + 1, new_state)
             state = new_state
-        if not ends:
-            self.no_episode_end()
-
-    def episode_end(self, wrapped: AutoReset, key: jax.Array, state: Any, action: jax.Array,
-                    new_state: Any, ts: TimeStep, where: str) -> None:
-        """The finishing step against the bare env's step and reset on AutoReset's keys.
-
-        Assumes the wrappers below the AutoReset pass the key through (EpisodeStats does).
-        """
-        params, unwrap = self.params, wrapped.unwrap_state
-        key_step, key_reset = wrapped.split_key(key)
-        stepped, stepped_ts = self.jit_step(key_step, unwrap(state), action, params)
-        fresh, _ = self.jit_reset(key_reset, params)
-        where = f"{where} ends an episode"
-        with self.contract(AUTO_RESET, f"{where}: ts.final_state against the state before the "
-                                       "reset"):
-            self.close(unwrap(ts.final_state), stepped)
-        with self.contract(AUTO_RESET, f"{where}: its TimeStep against the finishing step's"):
-            self.close({k: ts.metrics[k] for k in stepped_ts.metrics}, stepped_ts.metrics)
-            self.close(ts.reward_parts, stepped_ts.reward_parts)
-            self.close(ts.reward, self.structure(stepped_ts))
-        with self.contract(AUTO_RESET, f"{where}: the returned state against a fresh episode"):
-            self.close(unwrap(new_state), fresh)
+        # step first: a retracing step makes the views retrace too, on the states it returns.
+        for name, traces in sorted(calls.items(), key=lambda item: item[0] != "step"):
+            if len(traces) > 1:
+                changed = _changed_types(traces[0], traces[1])
+                self.fail(TRACES, f"jit(vmap({name})) of the wrapped env was traced "
+                                  f"{len(traces)} times in a rollout of {self.num_steps} steps; "
+                                  f"its argument types changed: "
+                                  f"{changed or 'none (a Python side effect?)'}")
 
     def eval_episodes_compiled(self) -> None:
         if not self.env.has_eval_episodes:
@@ -507,13 +522,11 @@ class _Checker:
         if not self.env.has_oracle:
             return
         env, params, a = self.env, self.params, self.env.num_actions
-        states = jax.tree.map(lambda *x: jnp.stack(x), *(s for s, _ in self.traj))
+        states = jax.tree.map(lambda *x: jnp.stack(x), *self.states)
         with self.contract(ORACLE, "oracle_action on the rollout's states"):
             got = np.asarray(jax.jit(jax.vmap(env.oracle_action, in_axes=(0, None)))(
                 states, params))
             assert got.min() >= 0 and got.max() < a, f"actions {got.tolist()} outside [0, {a})"
-        with self.contract(JIT, "oracle_action of state 0"):
-            chex.assert_trees_all_equal(env.oracle_action(self.traj[0][0], params), got[0])
 
 
 def _take(i: int, tree: Any) -> Any:

@@ -12,8 +12,9 @@ The agent axis is the predators' (the prey belong to the environment). One state
 Rewards are shared by all predators (MPE simple_tag): ``RewardParts.success`` counts
 predator-prey collisions (discs overlapping) at this step, ``indep`` is -0.1 x the sum over
 predators of the distance to the nearest prey; see :data:`config.REWARD_STRUCTURES`. Episodes end
-by truncation after ``max_steps``. Metrics (cumulative over the episode): ``collisions``,
-``reward_sparse`` (= 10 collisions) and ``reward_shaped``.
+by truncation after ``max_steps``. Metrics: ``collisions`` (cumulative over the episode). The
+env never scores a reward structure itself: :class:`~g2p_envs.core.EpisodeStats` reports the
+episode's ``return`` (per predator; all predators share the reward) and ``team_return``.
 """
 
 from __future__ import annotations
@@ -32,14 +33,13 @@ NO_OP, LEFT, RIGHT, DOWN, UP = range(5)
 
 class PredatorPreyState(struct.PyTreeNode):
     """pos, vel: f32[N, 2] of every agent (predators, then prey); landmarks: f32[L, 2];
-    t: int32[] steps taken; collisions, shaping: f32[] episode sums of the reward parts."""
+    t: int32[] steps taken; collisions: f32[] predator-prey collisions so far this episode."""
 
     pos: jax.Array
     vel: jax.Array
     landmarks: jax.Array
     t: jax.Array
     collisions: jax.Array
-    shaping: jax.Array
 
 
 class PredatorPreyParams(struct.PyTreeNode):
@@ -89,14 +89,10 @@ class PredatorPrey(Env):
         """A state at rest with the given agent (f32[N, 2]) and landmark (f32[L, 2]) positions."""
         zero = jnp.zeros((), jnp.float32)
         return PredatorPreyState(pos=pos, vel=jnp.zeros_like(pos), landmarks=landmarks,
-                                 t=jnp.zeros((), jnp.int32), collisions=zero, shaping=zero)
+                                 t=jnp.zeros((), jnp.int32), collisions=zero)
 
     def _timestep(self, state: PredatorPreyState, parts: RewardParts, done) -> TimeStep:
-        metrics = {
-            "collisions": state.collisions,
-            "reward_sparse": 10.0 * state.collisions,
-            "reward_shaped": 10.0 * state.collisions + state.shaping,
-        }
+        metrics = {"collisions": state.collisions}
         return TimeStep(reward_parts=parts, terminated=jnp.asarray(False),
                         truncated=jnp.asarray(done), time_frac=state.t / self.cfg.max_steps,
                         metrics=metrics, reward=jnp.zeros((self.num_agents,), jnp.float32))
@@ -161,8 +157,7 @@ class PredatorPrey(Env):
         actions = jnp.concatenate([action.astype(jnp.int32), self.prey_actions(key, state)])
         pos, vel = self.physics.step(state.pos, state.vel, state.landmarks, actions)
         hits, shaping = self.collisions(pos), self.shaping(pos)
-        state = state.replace(pos=pos, vel=vel, t=state.t + 1,
-                              collisions=state.collisions + hits, shaping=state.shaping + shaping)
+        state = state.replace(pos=pos, vel=vel, t=state.t + 1, collisions=state.collisions + hits)
         ones = jnp.ones((self.num_agents,), jnp.float32)
         parts = RewardParts(success=hits * ones, progress=0.0 * ones, indep=shaping * ones)
         return state, self._timestep(state, parts, state.t >= params.max_steps)

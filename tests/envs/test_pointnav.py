@@ -24,6 +24,7 @@ from g2p_envs.pointnav import (
 from g2p_envs.pointnav import episodes as episodes_lib
 from g2p_envs.pointnav.geodesic import compute_fields, geodesic_at_np
 from g2p_envs.pointnav.scenes import inflate
+from g2p_envs.testing import check_env
 
 KEY = jax.random.key(0)
 
@@ -269,6 +270,12 @@ def test_jit_vmap_step_matches_single_env():
         chex.assert_trees_all_close(
             ts.metrics, jax.tree.map(lambda x, k=k: x[k], b_ts.metrics), atol=1e-6
         )
+
+
+def test_check_env():
+    # MOVE_FORWARD, then STOP ends the episode (terminated), then a turn in the fresh one.
+    actions = jnp.array([[MOVE_FORWARD], [STOP], [TURN_LEFT]], jnp.int32)
+    check_env(tiny_env(), actions=actions, key=KEY)
 
 
 # ----------------------------------------------------------------------------- episodes end

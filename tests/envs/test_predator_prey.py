@@ -12,6 +12,7 @@ from g2p_envs.core import EpisodeStats
 from g2p_envs.predator_prey import PRESETS, REWARD_STRUCTURES, PredatorPrey, PredatorPreyConfig
 from g2p_envs.predator_prey.env import COLOURS, DOWN, LEFT, NO_OP, RIGHT, UP
 from g2p_envs.render import raster
+from g2p_envs.testing import check_env
 
 KEY = jax.random.PRNGKey(0)
 
@@ -122,17 +123,36 @@ def test_escape_policy_runs_from_the_nearest_predator():
     assert int(jitted("prey_actions")(KEY, s)[0]) in (UP, DOWN, LEFT)
 
 
-def test_episodes_truncate_and_metrics_accumulate():
+def _hits_and_shaping(pos, cfg):
+    """Numpy, from positions f32[N, 2] alone: (collisions, MPE's shaped adversary term)."""
+    n = cfg.num_predators
+    dist = np.linalg.norm(pos[:n, None] - pos[None, n:], axis=-1)  # [n, P]
+    return ((dist < cfg.predator_size + cfg.prey_size).sum(), -0.1 * dist.min(axis=1).sum())
+
+
+def test_episodes_truncate_and_the_wrapped_env_scores_them():
     e = env()
-    state, ts = jitted("reset")(KEY, e.default_params)
-    total = 0.0
+    wrapped = EpisodeStats(e, REWARD_STRUCTURES["shaped"])
+    step = jax.jit(wrapped.step)
+    state, ts = jax.jit(wrapped.reset)(KEY, e.default_params)
+    # Two predators start on the prey, so the episode has collisions as well as shaping.
+    prey = jnp.array([0.3, 0.3])
+    pos = jnp.array([[0.31, 0.3], [-0.7, -0.7], [0.3, 0.29], prey])
+    state = state.replace(env_state=e.init_state(pos, jnp.array([[-0.9, 0.9], [0.9, -0.9]])))
+    hits = shaping = 0.0
     for t in range(e.cfg.max_steps):
-        state, ts = jitted("step")(jax.random.fold_in(KEY, t), state, jnp.zeros(3, jnp.int32),
-                                   e.default_params)
-        total += float(ts.reward_parts.indep[0])
+        action = jnp.full((3,), RIGHT if t % 2 else UP, jnp.int32)
+        state, ts = step(jax.random.fold_in(KEY, t), state, action, e.default_params)
+        h, sh = _hits_and_shaping(np.asarray(state.env_state.pos, np.float64), e.cfg)
+        hits, shaping = hits + h, shaping + sh
         assert bool(ts.truncated) == (t == e.cfg.max_steps - 1)
-    np.testing.assert_allclose(float(ts.metrics["reward_shaped"]),
-                               10 * float(ts.metrics["collisions"]) + total, rtol=1e-5)
+    assert set(ts.metrics) == {"collisions", "return", "team_return", "length"}
+    assert float(ts.metrics["collisions"]) == hits >= 2
+    # The shared reward: every predator gets 10 per collision plus the shaping term, so the
+    # per-predator return is 10 collisions + shaping and the team's is n times that.
+    np.testing.assert_allclose(float(ts.metrics["return"]), 10 * hits + shaping, rtol=1e-5)
+    np.testing.assert_allclose(float(ts.metrics["team_return"]), 3 * (10 * hits + shaping),
+                               rtol=1e-5)
 
 
 def test_views_match_specs_and_layout():
@@ -187,18 +207,21 @@ def test_raster_draws_discs_with_the_right_extent():
     assert red[20, 20] and red[20, 29] and not red[0, 0] and not red[:, 31].any()
 
 
-def test_reset_eval_is_fixed_and_jit_traces_once():
+def test_fixed_episodes_differ_by_index():
+    # check_env pins that an index always gives the same episode (and one trace per jit).
     e = env()
     a, _ = jitted("reset_eval")(jnp.asarray(3), e.default_params)
-    b, _ = jitted("reset_eval")(jnp.asarray(3), e.default_params)
     c, _ = jitted("reset_eval")(jnp.asarray(4), e.default_params)
-    chex.assert_trees_all_equal(a, b)
-    assert not np.allclose(a.pos, c.pos)
-    step = jax.jit(chex.assert_max_traces(n=1)(e.step))
-    state = a
-    for t in range(3):
-        state, _ = step(jax.random.fold_in(KEY, t), state, jnp.zeros(3, jnp.int32),
-                        e.default_params)
+    test, _ = jax.jit(e.reset_eval, static_argnames="split")(jnp.asarray(3), e.default_params,
+                                                             split="test")
+    assert not np.allclose(a.pos, c.pos) and not np.allclose(a.pos, test.pos)
+
+
+def test_check_env():
+    # A step limit of 2 (a leaf of the params) ends an episode on the second scripted step;
+    # two steps keep the eager MJX reference short.
+    e = env()
+    check_env(e, e.default_params.replace(max_steps=jnp.asarray(2, jnp.int32)), num_steps=2)
 
 
 def test_bad_configs_are_refused():

@@ -158,7 +158,7 @@ BROKEN = [
     (DeclaredSpecWrongDtype, {}, testing.VIEW_SPEC, "float32"),
     (NoAgentAxis, {"num_agents": 2}, testing.AGENT_AXIS, "[4], not [2, ...]"),
     (SideEffectView, {}, testing.JIT, "view 'grid'"),
-    (RetracingStep, {}, testing.TRACES, "state.t: ~int32[] -> int32[]"),
+    (RetracingStep, {}, testing.TRACES, "state.env_state.t: ~int32[6] -> int32[6]"),
     (StepOnlyMetric, {}, testing.METRIC_KEYS, "only in step: ['right']"),
     (StoredRandom, {"num_agents": 3}, testing.DETERMINISM, "cue"),
     (TeamRewardParts, {"num_agents": 2}, testing.TIMESTEP, "reward_parts.success is float32[]"),
@@ -194,7 +194,7 @@ def test_a_broken_auto_reset_fails_naming_its_contract():
         return LateFinalState(EpisodeStats(env, structure))
 
     with pytest.raises(EnvContractError, match=re.escape(
-            "'auto-reset': step 3 ends an episode: ts.final_state against the state before")):
+            "'auto-reset': step 3, row 0: ts.final_state against the state the step reached")):
         check_env(Toy(length=3), wrap=wrap, num_steps=3)
 
 

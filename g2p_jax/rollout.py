@@ -1,8 +1,9 @@
 """``lax.scan`` rollouts over vmapped environments, with a behaviour policy that mixes a teacher
 and a student.
 
-Shapes: B environments, A agents per environment, N = B * A policy rows (agents are folded into
-the batch, which is how one policy is shared over agents), T rollout steps.
+Shapes: B environments, A agents per environment, T rollout steps, R policy rows (:class:`Rows`):
+R = B * A for a per-agent policy (agents are folded into the batch, which is how one policy is
+shared over agents), R = B for a joint policy over all agents' actions.
 """
 
 from __future__ import annotations

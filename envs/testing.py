@@ -280,7 +280,7 @@ class _Checker:
             w_state, w_ts0 = jax.eval_shape(wrapped.reset, self.reset_key, params)
             _, w_ts1 = jax.eval_shape(wrapped.step, self.reset_key, w_state, action, params)
         self.metric_keys(w_ts0, w_ts1, "the wrapped env")
-        self.wrapped, self.wrapped_spec = wrapped, w_state
+        self.wrapped = wrapped
 
     def abstract_eval(self) -> None:
         env, params, split = self.env, self.params, self.eval_split
@@ -510,13 +510,12 @@ class _Checker:
     def eval_episodes_compiled(self) -> None:
         if not self.env.has_eval_episodes:
             return
-        row = _take
         with self.contract(EVAL, "jit(vmap(reset_eval)) over indices [0, 1, 0]"):
             states = jax.jit(jax.vmap(self.reset_eval, in_axes=(0, None)))(
                 self.eval_index, self.params)
-            chex.assert_trees_all_equal(row(0, states), row(2, states))
+            chex.assert_trees_all_equal(_take(0, states), _take(2, states))
         with self.contract(JIT, "jit(vmap(reset_eval)) of index 0 against the eager one"):
-            self.close(row(0, states), self.eval_first)
+            self.close(_take(0, states), self.eval_first)
 
     def oracle_compiled(self) -> None:
         if not self.env.has_oracle:
@@ -535,6 +534,7 @@ def _take(i: int, tree: Any) -> Any:
 
 
 def _typeof(x: Any) -> Any:
+    """The abstract type jit caches on (shape, dtype, weak type), or a Python leaf's type."""
     return jax.typeof(x) if isinstance(x, jax.Array) else type(x)
 
 

@@ -53,8 +53,15 @@ def test_every_routine_runs_and_is_summarised(tmp_path):
     _run_and_check(tmp_path, ["main"])
 
 
-def test_bad_arguments_are_refused(tmp_path):
+def test_bad_arguments_are_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         predator_prey.main(["--n", "2"])
+    assert "--n must be at least 3" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         predator_prey.main(["--routine", "gridtopix", "--teacher", str(tmp_path / "missing")])
+    assert "does not exist" in capsys.readouterr().err
+    # Without --teacher and without this preset's expert run, before any env is built.
+    with pytest.raises(SystemExit, match="gridtopix needs a teacher: run --routine expert"):
+        predator_prey.main(["--routine", "gridtopix", "--runs", str(tmp_path / "runs"),
+                            "--results", str(tmp_path / "results")])
+    assert not (tmp_path / "results").exists()

@@ -42,11 +42,14 @@ def make_evaluate(
     in none.
     """
     env = scoring_env(env)
-    num = env.num_eval_episodes(split)
     num_agents = env.num_agents
     rows = rows_of(network, env)
     step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
-    block_size = block_size or getattr(env.unwrapped, "eval_block_size", None) or num
+    if not env.has_eval_episodes:
+        raise ValueError(f"{type(env.unwrapped).__name__} has no fixed evaluation episodes "
+                         "(reset_eval, num_eval_episodes) to score a policy on")
+    num = env.num_eval_episodes(split)
+    block_size = block_size or env.eval_block_size or num
     if block_size < 1:
         raise ValueError(f"block_size must be positive, not {block_size}")
     num_blocks = -(-num // block_size)

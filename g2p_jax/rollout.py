@@ -164,15 +164,16 @@ def policy_teacher(env: Env, view: str, network: Any, params: Any) -> Teacher:
 
 
 def oracle_teacher(env: Env, *, joint: bool = False) -> Teacher:
-    """The task's privileged expert (``env.unwrapped.oracle_action``, int32[A] per state) as a
+    """The task's privileged expert (``env.oracle_action``, int32[A] per state) as a
     deterministic teacher: per agent, or (``joint``) one joint action per environment.
     ``act`` takes ``(None, env_params)`` as its params."""
+    if not env.has_oracle:
+        raise ValueError(f"{type(env.unwrapped).__name__} has no oracle_action to teach with")
     n, a = env.num_actions, env.num_agents
 
     def act(params, env_state, carry, start):
         _, env_params = params
-        inner = env.unwrap_state(env_state)
-        action = jax.vmap(env.unwrapped.oracle_action, in_axes=(0, None))(inner, env_params)
+        action = jax.vmap(env.oracle_action, in_axes=(0, None))(env_state, env_params)
         if joint:
             index = JointCategorical(a, n, probs=jnp.ones((1, n**a))).encode(action)
             return carry, JointCategorical(a, n, probs=jax.nn.one_hot(index, n**a))

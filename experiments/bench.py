@@ -7,9 +7,15 @@ compile time and memory, on whatever device JAX sees.
     python experiments/bench.py --sections env --batch-sizes 1024 4096
     python experiments/bench.py --sections cost       # FLOPs per env step, nothing run
 
-Writes ``results/bench/<device>.json`` and ``results/bench/<device>.md``. Every figure is the
-median of ``--repeats`` timed calls after one warm-up call (whose time, minus the median, is
-reported as the compile time).
+Writes ``results/bench/<device>.json`` and ``results/bench/<device>.md`` (the markdown is
+:mod:`bench_report`'s rendering of the JSON). Every time is the median of ``--repeats`` calls
+of a compiled function after one warm-up call; compile times (lowering + compiling) are
+reported apart.
+
+Training is timed through the trainer itself (:class:`g2p_jax.routines.Trainer`): ``train``
+times its jitted chunk of updates, ``profile`` each piece of an update (the trainer's
+``collect``, ``learn`` and one gradient of its ``loss_fn``) compiled and timed on its own
+beside the whole update, and ``cost`` lowers the same pieces for XLA's FLOP counts.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -33,16 +39,15 @@ import jax.numpy as jnp
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import pointnav as pn  # noqa: E402  (the PointNav script's presets and configs)
+from bench_report import brief, markdown  # noqa: E402
 
 from g2p_envs.core import wrap_for_training  # noqa: E402
 from g2p_envs.pointnav import PRESETS, REWARD_STRUCTURES, PointNav  # noqa: E402
-from g2p_jax.distill import distill_loss_fn  # noqa: E402
 from g2p_jax.experiment import device_name  # noqa: E402
-from g2p_jax.networks import CONV_IMPLS, ActorCritic, init_params  # noqa: E402
+from g2p_jax.networks import CONV_IMPLS, init_params, make_policy  # noqa: E402
 from g2p_jax.parallel import make_mesh  # noqa: E402
-from g2p_jax.ppo import ppo_batch, ppo_loss_fn  # noqa: E402
-from g2p_jax.rollout import agent_start, policy_teacher, rollout  # noqa: E402
-from g2p_jax.routines import Trainer  # noqa: E402
+from g2p_jax.rollout import env_view, policy_teacher  # noqa: E402
+from g2p_jax.routines import NEEDS_TEACHER, Trainer  # noqa: E402
 
 
 def device_slug() -> str:
@@ -87,9 +92,11 @@ def xla_cost(lowered: Any) -> dict:
     return {"flops": float(cost["flops"]), "bytes_accessed": float(cost.get("bytes accessed", 0))}
 
 
-def time_call(fn: Callable, args: tuple, repeats: int) -> dict:
+def measure(fn: Callable, args: tuple, repeats: int) -> tuple[dict, Any]:
     """Compile ``fn`` (a jitted function) on ``args``, run it once to warm up, then
-    ``repeats`` times; returns seconds (median, all), compile seconds and memory."""
+    ``repeats`` times. Returns ``(timing, output of the last call)``; timing holds seconds
+    (``median_s``, ``times_s``), ``compile_s`` (lowering + compiling), XLA's memory estimate
+    ``compiled_bytes`` and :func:`xla_cost`'s counts."""
     t0 = time.perf_counter()
     lowered = fn.lower(*args)
     compiled = lowered.compile()
@@ -102,13 +109,19 @@ def time_call(fn: Callable, args: tuple, repeats: int) -> dict:
         out = compiled(*args)
         jax.block_until_ready(out)
         times.append(time.perf_counter() - t)
-    return {
+    timing = {
         "median_s": statistics.median(times),
         "times_s": times,
         "compile_s": compile_s,
         "compiled_bytes": compiled_bytes(compiled),
         **xla_cost(lowered),
     }
+    return timing, out
+
+
+def time_call(fn: Callable, args: tuple, repeats: int) -> dict:
+    """:func:`measure`'s timing of ``fn`` on ``args``, without the output."""
+    return measure(fn, args, repeats)[0]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -205,11 +218,11 @@ def train_setup(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: 
     cfg = dataclasses.replace(cfg, total_steps=steps_per_update * updates * cfg.num_chunks,
                               shuffle_groups=devices)
     teacher, teacher_params = None, None
-    if routine in ("gridtopix", "gridtopix_then_directpix"):
-        net = ActorCritic(dataclasses.replace(pn.net_config("grid", preset), conv_impl=conv_impl))
+    if cfg.routine in NEEDS_TEACHER:
+        net = make_policy(dataclasses.replace(pn.net_config("grid", preset),
+                                              conv_impl=conv_impl))
         teacher_params = init_params(net, jax.random.key(1), env.observation_spec("grid", params))
-        teacher = policy_teacher(env, "grid", net.apply, teacher_params,
-                                 net.initial_carry(1).shape[-1])
+        teacher = policy_teacher(env, "grid", net, teacher_params)
     trainer = Trainer(cfg, env, teacher, mesh=make_mesh(devices) if devices > 1 else None)
     state = trainer.init(jax.random.key(0), params)
     params, teacher_params = trainer.replicate(params), trainer.replicate(teacher_params)
@@ -219,8 +232,8 @@ def train_setup(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: 
 def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
                 updates: int, repeats: int, devices: int = 1, compute_dtype: str = "float32",
                 conv_impl: str = "auto") -> dict:
-    """Environment frames/s of ``updates`` training updates of ``routine`` (one jitted chunk)
-    with ``num_envs`` environments split over ``devices`` local devices."""
+    """Environment frames/s of ``updates`` training updates of ``routine`` (the trainer's own
+    jitted chunk) with ``num_envs`` environments split over ``devices`` local devices."""
     cfg, trainer, state, params, teacher_params = train_setup(
         task, routine, preset, num_envs, updates, devices, compute_dtype, conv_impl)
     res = time_call(trainer.chunk(0), (state, params, teacher_params), repeats)
@@ -232,123 +245,156 @@ def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: 
     return res
 
 
-def piece_cost(piece: tuple[Callable, tuple] | None) -> dict:
-    """:func:`xla_cost` of one :class:`UpdateParts` piece, lowered but neither compiled nor
-    run (empty for ``None`` or where the backend gives no cost analysis)."""
-    if piece is None:
-        return {}
-    fn, args = piece
-    return xla_cost(fn.lower(*args))
+# ------------------------------------------------------------------------------------------------
+# The pieces of one update are the trainer's own methods, each under its own jax.jit, so that the
+# bench times what training runs and each piece compiles and runs alone.
 
+def update_pieces(trainer: Trainer, chunk_index: int = 0) -> dict[str, Callable]:
+    """The pieces of one update of the phase of chunk ``chunk_index``, each a jitted call of
+    ``trainer``'s own code (B envs, R policy rows, T = ``rollout_len``):
 
-class UpdateParts(NamedTuple):
-    """The pieces of one training update, each a jitted function with its arguments, so that
-    they can be timed or costed one by one.
-
-    ``collect``: the rollout (``rollout_len`` steps of env step + view + policy forward, and the
-    teacher for imitation); ``forward``: one policy forward over the ``[N]`` batch; ``teacher``:
-    one teacher action over the batch (its view + forward; ``None`` for RL); ``grad``: one
-    minibatch's loss gradient, run ``grads_per_update`` times an update.
+    - ``update(state, env_params, teacher_params) -> (state, metrics)``: the trainer's jitted
+      chunk (:meth:`Trainer.chunk`), ``updates_per_chunk`` whole updates;
+    - ``collect(state, env_params, teacher_params) -> (runner, batch, info)``:
+      :meth:`Trainer.collect`, the rollout of T steps and its batch;
+    - ``learn(state, batch, info) -> (params, opt_state, aux)``: :meth:`Trainer.learn`, every
+      epoch of minibatch SGD on that batch;
+    - ``grad(params, minibatch, clip) -> ((loss, aux), grads)``: one minibatch gradient of
+      :meth:`Trainer.loss_fn` (``clip`` f32[], the ratio clip of ``info``);
+    - ``forward(params, obs rows [R, ...], carry, start bool[R]) -> (carry, pi, value)``: one
+      policy step, :meth:`Trainer.apply`;
+    - ``teacher((teacher_params, env_params), env_state [B, ...], carry, start bool[R]) ->
+      (carry, pi)``: one teacher action (phases that imitate only).
     """
-
-    collect: tuple[Callable, tuple]
-    forward: tuple[Callable, tuple]
-    teacher: tuple[Callable, tuple] | None
-    grad: tuple[Callable, tuple]
-    grads_per_update: int
-
-
-def update_parts(cfg: Any, trainer: Trainer, state: Any, env_params: Any, teacher_params: Any,
-                 abstract: bool = False) -> UpdateParts:
-    """:class:`UpdateParts` of ``trainer``'s first phase. With ``abstract`` the rollout is not
-    run: the later pieces get ``jax.ShapeDtypeStruct`` arguments (enough to compile them)."""
-    kind, _, _ = cfg.phase_of_chunk(0)
+    kind, start, length = trainer.config.phase_of_chunk(chunk_index)
 
     def collect(state, env_params, teacher_params):
-        extra = {}
-        if kind == "il":
-            extra = dict(teacher=trainer.teacher, teacher_params=(teacher_params, env_params),
-                         teacher_prob=0.5)
-        return rollout(trainer.env, env_params, cfg.view, trainer.apply, state.params,
-                       state.runner, state.key, cfg.rollout_len, **extra)
+        return trainer.collect(kind, state, env_params, teacher_params, start, length)
 
-    collect = jax.jit(collect)
-    collect_args = (state, env_params, teacher_params)
-    derive = jax.eval_shape if abstract else (lambda fn, *a: fn(*a))
-    tr = derive(collect, *collect_args)[1]
+    def learn(state, batch, info):
+        return trainer.learn(kind, state, batch, info)
 
-    step_obs = derive(lambda t: jax.tree.map(lambda x: x[0], t.obs), tr)
-    first_start = derive(lambda t: t.start[0], tr)
-    forward = (jax.jit(trainer.apply), (state.params, step_obs, state.runner.carry, first_start))
-    teacher = None
-    if kind == "rl":
-        ppo = cfg.ppo
-        loss_fn = ppo_loss_fn(trainer.network, ppo, jnp.asarray(ppo.clip))
-        data = derive(lambda t: ppo_batch(t, jnp.zeros(t.value.shape[1:]), ppo), tr)
-        epochs, minibatches = ppo.num_epochs, ppo.num_minibatches
-    else:
-        loss_fn = distill_loss_fn(trainer.network)
-        data = derive(lambda t: t._replace(ep_done=None, ep_metrics=None), tr)
-        epochs, minibatches = cfg.il.num_epochs, cfg.il.num_minibatches
-        runner = state.runner
-        start = agent_start(runner.start, trainer.env.num_agents)
-        teacher = (jax.jit(trainer.teacher.act),
-                   ((teacher_params, env_params), runner.env_state, runner.teacher_carry, start))
-    size = state.runner.carry.shape[0] // minibatches
-    minibatch = derive(lambda c, d: (c[:size], jax.tree.map(lambda x: x[:, :size], d)),
-                       state.runner.carry, data)
-    grad = (jax.jit(jax.value_and_grad(loss_fn, has_aux=True)), (state.params, minibatch))
-    return UpdateParts((collect, collect_args), forward, teacher, grad, epochs * minibatches)
+    def grad(params, minibatch, clip):
+        return jax.value_and_grad(trainer.loss_fn(kind, clip), has_aux=True)(params, minibatch)
+
+    pieces = {"update": trainer.chunk(chunk_index), "collect": jax.jit(collect),
+              "learn": jax.jit(learn), "grad": jax.jit(grad), "forward": jax.jit(trainer.apply)}
+    if kind == "il":
+        pieces["teacher"] = jax.jit(trainer.teacher.act)
+    return pieces
+
+
+def sgd_shape(trainer: Trainer, chunk_index: int = 0) -> tuple[int, int]:
+    """``(epochs, minibatches)`` of the SGD of one update in chunk ``chunk_index``'s phase:
+    an update takes ``epochs * minibatches`` minibatch gradients."""
+    cfg = trainer.config
+    kind = cfg.phase_of_chunk(chunk_index)[0]
+    hyper = cfg.ppo if kind == "rl" else cfg.il
+    return hyper.num_epochs, hyper.num_minibatches
+
+
+def first_minibatch(batch: Any, num_minibatches: int) -> Any:
+    """The first ``n / num_minibatches`` sequences of ``batch = (carry0, seqs)`` (carry0 leaves
+    ``[n, ...]``, seqs leaves time-major ``[T, n, ...]``): a minibatch of the size that
+    :func:`g2p_jax.optim.sgd_epochs` takes every gradient on."""
+    carry0, seqs = batch
+    size = jax.tree.leaves(carry0)[0].shape[0] // num_minibatches
+    return (jax.tree.map(lambda x: x[:size], carry0),
+            jax.tree.map(lambda x: x[:, :size], seqs))
+
+
+def update_cost(trainer: Trainer, state: Any, env_params: Any, teacher_params: Any,
+                chunk_index: int = 0, pieces: dict[str, Callable] | None = None) -> dict:
+    """XLA's counts (:func:`xla_cost`) of the loop-free pieces of one update, lowered on
+    abstract arguments (nothing is run, the rollout included): ``{"forward", "teacher",
+    "grad"}`` (``teacher`` empty where the phase does not imitate) and ``grads_per_update``.
+    An update runs the forward and the teacher ``rollout_len`` times and the gradient
+    ``grads_per_update`` times. ``pieces``: :func:`update_pieces` of the same trainer and
+    chunk, if already built (their traces are reused)."""
+    pieces = pieces or update_pieces(trainer, chunk_index)
+    env, rows, view = trainer.env, trainer.rows, trainer.config.view
+    epochs, minibatches = sgd_shape(trainer, chunk_index)
+    _, batch, info = jax.eval_shape(pieces["collect"], state, env_params, teacher_params)
+    minibatch = jax.eval_shape(lambda b: first_minibatch(b, minibatches), batch)
+    runner = state.runner
+    obs = jax.eval_shape(lambda s, p: rows.obs(env_view(env, view, s, p)),
+                         runner.env_state, env_params)
+    start = jax.eval_shape(rows.start, runner.start)
+    cost = {
+        "forward": xla_cost(pieces["forward"].lower(state.params, obs, runner.carry, start)),
+        "grad": xla_cost(pieces["grad"].lower(state.params, minibatch, info["clip"])),
+        "teacher": {},
+        "grads_per_update": epochs * minibatches,
+    }
+    if "teacher" in pieces:
+        cost["teacher"] = xla_cost(pieces["teacher"].lower(
+            (teacher_params, env_params), runner.env_state, runner.teacher_carry, start))
+    return cost
+
+
+def profile_update(trainer: Trainer, state: Any, env_params: Any, teacher_params: Any,
+                   repeats: int, chunk_index: int = 0,
+                   pieces: dict[str, Callable] | None = None) -> dict:
+    """Each piece of one update (:func:`update_pieces`) compiled and timed on its own, each a
+    median of ``repeats`` calls after a warm-up: the whole update (``update_s``, the trainer's
+    chunk divided by its updates), ``collect_s``, ``learn_s`` (on the batch that collect
+    returned) and one minibatch gradient ``grad_s``. No time is derived from another: the
+    pieces are compiled apart, so ``collect_s + learn_s`` need not be ``update_s``.
+
+    With XLA's counts (:func:`update_cost`, none for an encoder that runs in chunks, whose loop
+    XLA counts once) it adds FLOPs per env step and the FLOP/s and bytes/s each phase achieved.
+    The row's ``pieces`` keeps each timing in full (:func:`measure`'s dict).
+
+    ``pieces`` (:func:`update_pieces` of this trainer and chunk) may be passed to profile one
+    trainer on several inputs of the same shapes: each piece is then compiled once.
+    """
+    cfg = trainer.config
+    pieces = pieces or update_pieces(trainer, chunk_index)
+    args = (state, env_params, teacher_params)
+    whole = time_call(pieces["update"], args, repeats)
+    collect, (_, batch, info) = measure(pieces["collect"], args, repeats)
+    learn = time_call(pieces["learn"], (state, batch, info), repeats)
+    _, minibatches = sgd_shape(trainer, chunk_index)
+    grad = time_call(pieces["grad"], (state.params, first_minibatch(batch, minibatches),
+                                      info["clip"]), repeats)
+    update_s = whole["median_s"] / cfg.updates_per_chunk
+    cost = update_cost(trainer, state, env_params, teacher_params, chunk_index, pieces)
+    grads_per_update = cost["grads_per_update"]
+    out = {
+        "num_envs": cfg.num_envs, "rollout_len": cfg.rollout_len,
+        "frames_per_s": cfg.steps_per_update / update_s, "compile_s": whole["compile_s"],
+        "compiled_bytes": whole["compiled_bytes"], "update_s": update_s,
+        "collect_s": collect["median_s"], "learn_s": learn["median_s"],
+        "grad_s": grad["median_s"], "grads_per_update": grads_per_update,
+        "encode_chunks": cfg.net.encode_chunks,
+        "pieces": {"update": whole, "collect": collect, "learn": learn, "grad": grad},
+    }
+    fwd, teach, g = cost["forward"], cost["teacher"], cost["grad"]
+    if "flops" in fwd and "flops" in g and cfg.net.encode_chunks == 1:
+        rollout_flops = (fwd["flops"] + teach.get("flops", 0.0)) * cfg.rollout_len
+        sgd_flops = g["flops"] * grads_per_update
+        out.update(
+            flops_per_step=(rollout_flops + sgd_flops) / cfg.steps_per_update,
+            rollout_tflops=rollout_flops / collect["median_s"] / 1e12,
+            grad_tflops=g["flops"] / grad["median_s"] / 1e12,
+            grad_tb_per_s=g["bytes_accessed"] / grad["median_s"] / 1e12,
+            grad_flops_per_byte=g["flops"] / max(g["bytes_accessed"], 1.0),
+            update_tflops=(rollout_flops + sgd_flops) / update_s / 1e12,
+            flops_from="hlo",
+        )
+    return out
 
 
 def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
                   updates: int, repeats: int, compute_dtype: str = "float32",
                   conv_impl: str = "auto") -> dict:
-    """Where one training update's time goes, and at what rate it computes.
-
-    Times, each a median of ``repeats`` jitted calls: a whole update (from a chunk of
-    ``updates``), its rollout alone (``rollout_len`` steps of env step + view + policy forward),
-    and one minibatch's loss gradient. The rest of the update (``sgd_s - sgd_grad_s``) is the
-    optimiser, the minibatch gathers and GAE. FLOPs and bytes come from XLA's cost analysis of
-    loop-free functions (one policy forward over the batch, one teacher action for imitation,
-    one minibatch gradient), scaled by how often an update runs them, so rates are achieved
-    FLOP/s and bytes/s of each phase (none with a chunked encoder, whose loop XLA counts once).
-    """
-    cfg, trainer, state, env_params, teacher_params = train_setup(
+    """:func:`profile_update` of ``routine``'s first phase on ``task`` (its chunk of
+    ``updates`` updates), with the routine, dtype and camera size."""
+    _, trainer, state, env_params, teacher_params = train_setup(
         task, routine, preset, num_envs, updates, 1, compute_dtype, conv_impl)
-    full = time_call(trainer.chunk(0), (state, env_params, teacher_params), repeats)
-    update_s = full["median_s"] / cfg.updates_per_chunk
-    parts = update_parts(cfg, trainer, state, env_params, teacher_params)
-    roll = time_call(*parts.collect, repeats)
-    fwd = time_call(*parts.forward, repeats)
-    teach = piece_cost(parts.teacher)  # counted, not timed: the rollout's time includes it
-    grad = time_call(*parts.grad, repeats)
-
-    grads_per_update = parts.grads_per_update
-    sgd_s = update_s - roll["median_s"]
-    out = {
-        "routine": routine, "compute_dtype": compute_dtype, "num_envs": cfg.num_envs,
-        "rollout_len": cfg.rollout_len, "image_size": task.cfg.image_size,
-        "frames_per_s": cfg.steps_per_update / update_s, "compile_s": full["compile_s"],
-        "compiled_bytes": full["compiled_bytes"], "update_s": update_s,
-        "rollout_s": roll["median_s"], "sgd_s": sgd_s,
-        "sgd_grad_s": grad["median_s"] * grads_per_update, "grads_per_update": grads_per_update,
-    }
-    out["encode_chunks"] = cfg.net.encode_chunks
-    # A chunked encoder runs in a loop whose body XLA counts once: no FLOP rates then.
-    if "flops" in fwd and "flops" in grad and cfg.net.encode_chunks == 1:
-        rollout_flops = (fwd["flops"] + teach.get("flops", 0.0)) * cfg.rollout_len
-        sgd_flops = grad["flops"] * grads_per_update
-        out.update(
-            flops_per_step=(rollout_flops + sgd_flops) / cfg.steps_per_update,
-            rollout_tflops=rollout_flops / roll["median_s"] / 1e12,
-            grad_tflops=grad["flops"] / grad["median_s"] / 1e12,
-            grad_tb_per_s=grad["bytes_accessed"] / grad["median_s"] / 1e12,
-            grad_flops_per_byte=grad["flops"] / max(grad["bytes_accessed"], 1.0),
-            update_tflops=(rollout_flops + sgd_flops) / update_s / 1e12,
-            flops_from="hlo",
-        )
-    return out
+    return {"routine": routine, "compute_dtype": compute_dtype,
+            "image_size": task.cfg.image_size,
+            **profile_update(trainer, state, env_params, teacher_params, repeats)}
 
 
 DTYPES = ["float32", "bfloat16"]
@@ -361,10 +407,11 @@ def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: i
                compute_dtype: str = "float32", memory: bool = False,
                conv_impl: str = "lax") -> dict:
     """FLOPs and bytes per env step of ``routine``'s training, from XLA's cost analysis,
-    without running anything: the pieces of one update are lowered (convs in ``conv_impl``,
-    by default ``lax.conv_general_dilated``, the form a GPU runs) on abstract arguments and
-    their counts scaled by how often an update runs them (the policy forward and the teacher action
-    ``rollout_len`` times, the minibatch gradient ``epochs x minibatches`` times).
+    without running anything: the pieces of one update (:func:`update_cost`) are lowered
+    (convs in ``conv_impl``, by default ``lax.conv_general_dilated``, the form a GPU runs) on
+    abstract arguments and their counts scaled by how often an update runs them (the policy
+    forward and the teacher action ``rollout_len`` times, the minibatch gradient ``epochs x
+    minibatches`` times).
 
     The counts cover the networks, the teacher's view and the losses, not the env step and the
     learner's own view, nor the optimiser; inside the gradient the GRU's ``lax.scan`` over time
@@ -393,24 +440,24 @@ def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: i
         extra.update(chunk_compiled_bytes=compiled_bytes(chunk),
                      chunk_compile_s=time.perf_counter() - t)
         del chunk
-    parts = update_parts(cfg, trainer, state, env_params, teacher_params, abstract=True)
-
-    fwd, teach, grad = (piece_cost(p) for p in (parts.forward, parts.teacher, parts.grad))
+    cost = update_cost(trainer, state, env_params, teacher_params)
+    fwd, grad = cost["forward"], cost["grad"]
     if "flops" not in fwd or "flops" not in grad:
         raise RuntimeError(f"{jax.default_backend()} gives no XLA cost analysis")
-    teach = teach or {"flops": 0.0, "bytes_accessed": 0.0}  # RL: no teacher
+    teach = cost["teacher"] or {"flops": 0.0, "bytes_accessed": 0.0}  # RL: no teacher
+    grads = cost["grads_per_update"]
     per_step = 1.0 / cfg.steps_per_update
     rollout_flops = (fwd["flops"] + teach["flops"]) * cfg.rollout_len * per_step
-    sgd_flops = grad["flops"] * parts.grads_per_update * per_step
+    sgd_flops = grad["flops"] * grads * per_step
     flops = rollout_flops + sgd_flops
     return {
         "routine": routine, "view": cfg.view, "compute_dtype": compute_dtype,
         "image_size": task.cfg.image_size, "num_envs": cfg.num_envs,
-        "rollout_len": cfg.rollout_len, "grads_per_update": parts.grads_per_update,
+        "rollout_len": cfg.rollout_len, "grads_per_update": grads,
         "rollout_flops_per_step": rollout_flops, "sgd_flops_per_step": sgd_flops,
         "flops_per_step": flops,
         "bytes_per_step": (fwd["bytes_accessed"] + teach["bytes_accessed"]) * cfg.rollout_len
-        * per_step + grad["bytes_accessed"] * parts.grads_per_update * per_step,
+        * per_step + grad["bytes_accessed"] * grads * per_step,
         "tflops_at": {name: flops * rate / 1e12 for name, rate in TARGET_RATES.items()},
         **extra,
     }
@@ -423,143 +470,6 @@ def guarded(fn: Callable, *args) -> dict:
         return fn(*args)
     except Exception as err:  # noqa: BLE001  (any failure is recorded, then the next case runs)
         return {"error": f"{type(err).__name__}: {str(err).splitlines()[0][:300]}"}
-
-
-def brief(row: dict) -> str:
-    if "error" in row:
-        return row["error"]
-    return f"{row['frames_per_s']:,.0f} frames/s (compile {row['compile_s']:.1f}s)"
-
-
-# ------------------------------------------------------------------------------------------------
-def form(row: dict, dtype: bool = True) -> str:
-    """A row's routine, with its compute dtype and conv form where not the defaults."""
-    notes = [row["compute_dtype"]] if dtype and row.get("compute_dtype", "float32") != "float32" \
-        else []
-    if row.get("conv_impl", "auto") != "auto":
-        notes.append(f"{row['conv_impl']} convs")
-    return row["routine"] + (f" ({', '.join(notes)})" if notes else "")
-
-
-def markdown(report: dict) -> str:
-    def mb(x):
-        return "-" if x is None else f"{x / 2**20:,.0f}"
-
-    timed = any(report.get(k) for k in ("env", "train", "mpe", "profile"))
-    lines = [f"# Benchmark on {report['device']}", "",
-             f"jax {report['jax']}, {report['backend']}; command: `{report['command']}`"
-             + (f"; median of {report['repeats']} calls after a warm-up." if timed else "."),
-             ""]
-    if report.get("env"):
-        lines += ["## Environment (step + view, random actions)", "",
-                  "| view | image | batch | frames/s | compile s | compiled MiB |",
-                  "|---|---|---|---|---|---|"]
-        for r in report["env"]:
-            if "error" in r:
-                lines.append(f"| {r['view']} | {r.get('image_size', '-')} | {r['batch']:,} | "
-                             f"failed: {r['error'][:80]} | | |")
-                continue
-            lines.append(f"| {r['view']} | {r.get('image_size', '-')} | {r['batch']:,} | "
-                         f"{r['frames_per_s']:,.0f} | {r['compile_s']:.1f} | "
-                         f"{mb(r['compiled_bytes'])} |")
-        lines.append("")
-    if report.get("mpe"):
-        lines += ["## Predator-prey env: ours (MJX) vs JaxMARL MPE_simple_tag_v3", "",
-                  "| predators | batch | ours steps/s | JaxMARL steps/s | ratio ours / JaxMARL |",
-                  "|---|---|---|---|---|"]
-        for r in report["mpe"]:
-            if "error" in r:
-                lines.append(f"| {r['predators']} | {r['batch']:,} | failed: "
-                             f"{r['error'][:80]} | | |")
-                continue
-            lines.append(f"| {r['predators']} | {r['batch']:,} | {r['ours_steps_per_s']:,.0f} | "
-                         f"{r['jaxmarl_steps_per_s']:,.0f} | {r['ratio']:.2f} |")
-        lines.append("")
-    if report.get("train"):
-        lines += ["## Training end to end (env frames/s; compile excluded)", "",
-                  "| routine | view | image | devices | envs x steps | frames/s | scaling eff. | "
-                  "compile s | compiled MiB | process peak MiB so far |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
-        for r in report["train"]:
-            if "error" in r:
-                lines.append(f"| {r['routine']} | | {r['image_size']} | {r['devices']} | | "
-                             f"failed: {r['error'][:80]} | | | | |")
-                continue
-            eff = r.get("scaling_efficiency")
-            lines.append(f"| {form(r)} | {r['view']} | {r['image_size']} | {r['devices']} | "
-                         f"{r['num_envs']:,} x {r['rollout_len']} | {r['frames_per_s']:,.0f} | "
-                         f"{'-' if eff is None else f'{eff:.2f}'} | "
-                         f"{r['compile_s']:.1f} | {mb(r['compiled_bytes'])} | "
-                         f"{mb(r.get('peak_bytes'))} |")
-        lines.append("")
-    if report.get("profile"):
-        lines += ["## Profile of one training update", "",
-                  "Time per update split into the rollout (env step + view + policy forward) "
-                  "and SGD (everything else); `grads` is the minibatch gradients alone. FLOPs "
-                  "and bytes are XLA's cost analysis of the unoptimised HLO of one policy "
-                  "forward and one minibatch gradient, scaled by how often an update runs them "
-                  "(bytes are traffic before fusion, an upper bound).", "",
-                  "| routine | compute | envs x steps | frames/s | update s | rollout | SGD | "
-                  "of which grads | GFLOP/step | rollout TFLOP/s | grad TFLOP/s | grad TB/s | "
-                  "grad FLOP/byte |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-
-        def f(r, key, fmt):
-            return "-" if r.get(key) is None else format(r[key], fmt)
-
-        legacy = False
-        for r in report["profile"]:
-            if "error" in r:
-                lines.append(f"| {r['routine']} | {r['compute_dtype']} | failed: "
-                             f"{r['error'][:80]} |" + " |" * 10)
-                continue
-            u = r["update_s"]
-            if r.get("flops_from") != "hlo" and "encode_chunks" not in r:
-                # Counted from the compiled executable by an older bench.py: on a GPU that
-                # misses every cuDNN/cuBLAS call, so the counts are not shown.
-                legacy = True
-                r = {k: v for k, v in r.items() if "flops" not in k and "tb_per_s" not in k}
-            gflop = None if "flops_per_step" not in r else r["flops_per_step"] / 1e9
-            lines.append(
-                f"| {form(r, dtype=False)} | {r['compute_dtype']} | {r['num_envs']:,} x "
-                f"{r['rollout_len']} | {r['frames_per_s']:,.0f} | {u:.3f} | "
-                f"{r['rollout_s'] / u:.0%} | {r['sgd_s'] / u:.0%} | {r['sgd_grad_s'] / u:.0%} | "
-                f"{'-' if gflop is None else f'{gflop:.3f}'} | {f(r, 'rollout_tflops', '.1f')} | "
-                f"{f(r, 'grad_tflops', '.1f')} | {f(r, 'grad_tb_per_s', '.2f')} | "
-                f"{f(r, 'grad_flops_per_byte', '.0f')} |")
-        if legacy:
-            lines += ["", "Rows without FLOP counts were profiled by a bench.py that counted "
-                      "the compiled executable, which on a GPU leaves out the convolutions and "
-                      "matmuls that cuDNN and cuBLAS run; the cost section gives the counts."]
-        lines.append("")
-    if report.get("cost"):
-        names = list(TARGET_RATES)
-        memory = any("chunk_compiled_bytes" in r for r in report["cost"])
-        lines += ["## FLOPs per env step of training (XLA cost analysis, nothing run)", "",
-                  "Networks, teacher view and losses of one update over its env steps; the "
-                  "env step, the learner's view and the optimiser are not counted, and the "
-                  "GRU's scan inside the gradient counts one step, so these are lower bounds. "
-                  "The last columns are the FLOP/s a training rate would take.", "",
-                  "| routine | view | image | compute | envs x steps | rollout GFLOP/step | "
-                  "SGD GFLOP/step | GFLOP/step | "
-                  + " | ".join(f"TFLOP/s at {n}" for n in names) + " |"
-                  + (" encode chunks | chunk MiB (XLA estimate) |" if memory else ""),
-                  "|" + "---|" * (8 + len(names) + 2 * memory)]
-        for r in report["cost"]:
-            if "error" in r:
-                lines.append(f"| {r['routine']} | | | {r['compute_dtype']} | failed: "
-                             f"{r['error'][:80]} |" + " |" * (3 + len(names) + 2 * memory))
-                continue
-            image = "-" if r["view"] == "grid" else r["image_size"]
-            lines.append(
-                f"| {r['routine']} | {r['view']} | {image} | {r['compute_dtype']} | "
-                f"{r['num_envs']:,} x {r['rollout_len']} | "
-                f"{r['rollout_flops_per_step'] / 1e9:.3f} | {r['sgd_flops_per_step'] / 1e9:.3f} | "
-                f"{r['flops_per_step'] / 1e9:.3f} | "
-                + " | ".join(f"{r['tflops_at'][n]:,.1f}" for n in names) + " |"
-                + (f" {r.get('encode_chunks', 1)} | {mb(r.get('chunk_compiled_bytes'))} |"
-                   if memory else ""))
-        lines.append("")
-    return "\n".join(lines)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -710,8 +620,8 @@ def main(argv: list[str] | None = None) -> dict:
                              dtype, impl)}
             report["profile"].append(row)
             shown = row.get("error") or (
-                f"{row['frames_per_s']:,.0f} frames/s, rollout {row['rollout_s']:.3f}s + "
-                f"sgd {row['sgd_s']:.3f}s per update")
+                f"{row['frames_per_s']:,.0f} frames/s, update {row['update_s']:.3f}s; alone: "
+                f"collect {row['collect_s']:.3f}s, learn {row['learn_s']:.3f}s")
             print(f"profile {routine} {dtype} {impl} convs: {shown}", file=sys.stderr,
                   flush=True)
             save()

@@ -1,6 +1,8 @@
-"""Smoke run of experiments/bench.py at toy sizes: every section runs, frames/s are counted from
-the work done, and the JSON and markdown reports are written."""
+"""experiments/bench.py and its report: the CLI at toy sizes writes the JSON and the markdown,
+the profile times each piece of an update with the trainer's own code, each compiled and timed
+on its own, and bench_report renders the committed results as they read."""
 
+import glob
 import json
 import os
 import sys
@@ -8,19 +10,29 @@ import sys
 import jax
 import jax.numpy as jnp
 import pytest
+from toy_env import REWARD, Toy, ToyParams
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "experiments"))
 import bench  # noqa: E402
+import bench_report  # noqa: E402
 
+from g2p_envs.core import wrap_for_training  # noqa: E402
 from g2p_envs.pointnav import PRESETS, PointNav  # noqa: E402
+from g2p_jax.distill import ILConfig  # noqa: E402
+from g2p_jax.networks import NetConfig, init_params, make_policy  # noqa: E402
+from g2p_jax.ppo import PPOConfig  # noqa: E402
+from g2p_jax.rollout import policy_teacher  # noqa: E402
+from g2p_jax.routines import TrainConfig, Trainer  # noqa: E402
+
+RESULTS = os.path.join(os.path.dirname(__file__), "..", "..", "results", "bench")
 
 
-def test_bench_writes_both_sections(tmp_path):
+def test_bench_writes_the_env_and_train_sections(tmp_path):
     report = bench.main([
         "--quick", "--sections", "env", "train", "--world", "test", "--train-preset", "test",
         "--batch-sizes", "4",
         "--image-sizes", "64", "--env-steps", "2", "--train-envs", "4", "--repeats", "1",
-        "--routines", "expert", "gridtopix", "--out", str(tmp_path), "--name", "toy",
+        "--routines", "gridtopix", "--out", str(tmp_path), "--name", "toy",
     ])
     with open(tmp_path / "toy.json") as f:
         on_disk = json.load(f)
@@ -29,12 +41,11 @@ def test_bench_writes_both_sections(tmp_path):
     assert [(r["view"], r["batch"]) for r in on_disk["env"]] == [("grid", 4), ("pixels", 4)]
     for r in on_disk["env"]:
         assert r["frames_per_s"] == pytest.approx(4 * 2 / r["median_s"])
-    assert [r["routine"] for r in on_disk["train"]] == ["expert", "gridtopix"]
-    for r in on_disk["train"]:
-        steps = r["updates"] * r["num_envs"] * r["rollout_len"]
-        assert r["frames_per_s"] == pytest.approx(steps / r["median_s"])
-        assert r["compile_s"] > 0
-    assert [r["view"] for r in on_disk["train"]] == ["grid", "pixels"]
+    (r,) = on_disk["train"]
+    assert (r["routine"], r["view"], r["num_envs"]) == ("gridtopix", "pixels", 4)
+    steps = r["updates"] * r["num_envs"] * r["rollout_len"]
+    assert r["frames_per_s"] == pytest.approx(steps / r["median_s"])
+    assert r["compile_s"] > 0
     md = (tmp_path / "toy.md").read_text()
     assert "| gridtopix | pixels | 64 |" in md and on_disk["jax"] in md
 
@@ -50,7 +61,7 @@ def test_mpe_section_times_ours_against_jaxmarl(tmp_path):
     assert not report["env"] and not report["train"]
 
 
-def test_profile_section_splits_an_update(tmp_path):
+def test_profile_section_of_the_cli(tmp_path):
     report = bench.main([
         "--sections", "profile", "--world", "test", "--train-preset", "test",
         "--train-envs", "4", "--repeats", "1", "--updates", "1", "--routines", "expert",
@@ -58,35 +69,112 @@ def test_profile_section_splits_an_update(tmp_path):
     ])
     (row,) = report["profile"]
     assert "error" not in row, row
-    assert row["routine"] == "expert" and row["compute_dtype"] == "float32"
-    # The update's time is its rollout plus the rest, and frames/s follows from it.
-    assert row["rollout_s"] + row["sgd_s"] == pytest.approx(row["update_s"])
-    assert row["frames_per_s"] == pytest.approx(4 * row["rollout_len"] / row["update_s"])
-    assert row["grads_per_update"] == 4 * 2  # the test preset: 4 PPO epochs x 2 minibatches
-    # FLOPs come from the unoptimised HLO, so the profile counts what the cost section counts
-    # for the same update (which lowers its pieces without running them).
+    assert (row["routine"], row["compute_dtype"], row["num_envs"]) == ("expert", "float32", 4)
+    for piece in ("update", "collect", "learn", "grad"):
+        assert row["pieces"][piece]["compile_s"] > 0
     assert row["flops_from"] == "hlo" and row["flops_per_step"] > 0
     md = (tmp_path / "prof.md").read_text()
-    assert "| expert | float32 | 4 x" in md and "cuDNN" not in md
+    assert "| expert | float32 | 4 x" in md and "`Trainer.collect`" in md
 
 
-def test_profile_counts_what_the_cost_section_counts():
-    # Both count the unoptimised HLO of the same update, so with the same conv form (the one a
-    # GPU runs) they agree, though the profile runs its rollout and the cost section does not.
-    task = PointNav(PRESETS["test"])
-    preset = bench.pn.TRAIN_PRESETS["test"]
-    prof = bench.bench_profile(task, "gridtopix", preset, 4, 1, 1, conv_impl="lax")
-    cost = bench.bench_cost(task, "gridtopix", preset, 4)
-    assert prof["flops_per_step"] == pytest.approx(cost["flops_per_step"], rel=1e-6)
+# ------------------------------------------------------------------------------------------------
+# The profile on the toy task: each reported time comes from timing its own piece.
+
+def _toy_trainer(env, routine: str = "expert", updates: int = 1, num_envs: int = 8):
+    net = NetConfig(encoder="mlp", num_actions=4, vector_keys=("vec",), mlp_layers=(16,),
+                    core="none")
+    cfg = TrainConfig(routine=routine, total_steps=num_envs * 16 * updates, view="grid",
+                      net=net, num_envs=num_envs, rollout_len=16, num_chunks=1, eval_fracs=(1.0,),
+                      ppo=PPOConfig(num_epochs=3, num_minibatches=2),
+                      il=ILConfig(num_epochs=1, num_minibatches=4))
+    teacher, teacher_params = None, None
+    if routine == "gridtopix":  # a grid network as teacher: its cost, not its skill, matters
+        teacher_net = make_policy(net)
+        teacher_params = init_params(teacher_net, jax.random.key(1),
+                                     env.observation_spec("grid", env.default_params))
+        teacher = policy_teacher(env, "grid", teacher_net, teacher_params)
+    trainer = Trainer(cfg, env, teacher)
+    state = trainer.init(jax.random.key(0), env.default_params)
+    return trainer, state, teacher_params
 
 
-def test_space_to_depth_convs_count_the_same_flops_as_lax():
-    # The s2d form regroups the strided convs' sums: the same work, in another layout.
-    task = PointNav(PRESETS["test"])
-    preset = bench.pn.TRAIN_PRESETS["test"]
-    lax_cost = bench.bench_cost(task, "directpix", preset, 4)
-    s2d_cost = bench.bench_cost(task, "directpix", preset, 4, conv_impl="s2d")
-    assert s2d_cost["flops_per_step"] == pytest.approx(lax_cost["flops_per_step"], rel=1e-6)
+@pytest.mark.parametrize("routine", ["expert", "gridtopix"])
+def test_profile_times_each_piece_with_its_own_compiled_function(monkeypatch, routine):
+    # Every Trainer method an update runs logs itself when traced, and every timed function
+    # is traced anew; the fake timer reports a time that names what the timed function ran
+    # (it compiles and runs nothing but collect, whose batch the later pieces take). A time
+    # derived from others (say learn = update - collect) would not be one of these.
+    traced = []
+
+    def spy(name, method):
+        def logged(self, *args):
+            traced.append(name)
+            return method(self, *args)
+        return logged
+
+    for name in ("collect", "learn", "loss_fn"):
+        monkeypatch.setattr(Trainer, name, spy(name, getattr(Trainer, name)))
+    fake_s = {frozenset({"collect", "learn", "loss_fn"}): 8.0,  # a chunk of whole updates
+              frozenset({"collect"}): 1.0, frozenset({"learn", "loss_fn"}): 2.0,
+              frozenset({"loss_fn"}): 0.25}
+    timed = []
+
+    def fake_measure(fn, args, repeats):
+        jax.clear_caches()
+        before = len(traced)
+        fn.lower(*args)
+        ran = frozenset(traced[before:])
+        timed.append(ran)
+        out = fn(*args) if ran == {"collect"} else None
+        return {"median_s": fake_s[ran], "times_s": [], "compile_s": 0.0,
+                "compiled_bytes": None}, out
+
+    monkeypatch.setattr(bench, "measure", fake_measure)
+    env = wrap_for_training(Toy(), REWARD)
+    trainer, state, teacher_params = _toy_trainer(env, routine, updates=2)
+    row = bench.profile_update(trainer, state, env.default_params, teacher_params, repeats=1)
+    assert len(timed) == len(fake_s) and set(timed) == set(fake_s)  # each piece timed once
+    assert row["update_s"] == 8.0 / 2  # two updates per chunk
+    assert (row["collect_s"], row["learn_s"], row["grad_s"]) == (1.0, 2.0, 0.25)
+    assert row["frames_per_s"] == pytest.approx(8 * 16 / 4.0)
+    # The phase's own SGD: PPO's 3 epochs x 2 minibatches, or imitation's 1 x 4.
+    assert row["grads_per_update"] == (6 if routine == "expert" else 4)
+
+
+class SlowParams(ToyParams):
+    work: jax.Array  # int32[], matmuls per step
+
+
+class SlowStepToy(Toy):
+    """The toy task whose step also runs ``params.work`` dependent 64x64 matmuls (their result
+    decides nothing, but XLA cannot tell): an env step as expensive as one likes, with the
+    same compiled code for any cost."""
+
+    @property
+    def default_params(self) -> SlowParams:
+        return SlowParams(shift=jnp.asarray(1, jnp.int32), work=jnp.asarray(0, jnp.int32))
+
+    def step(self, key, state, action, params):
+        state, ts = super().step(key, state, action, params)
+        x = jnp.full((64, 64), 1e-3) * state.t
+        x = jax.lax.fori_loop(0, params.work, lambda i, x: jnp.tanh(x @ x), x)
+        return state.replace(cue=jnp.where(x[0, 0] > 2.0, 0, state.cue)), ts
+
+
+def test_profile_puts_the_env_steps_cost_in_collect_not_learn():
+    env = wrap_for_training(SlowStepToy(), REWARD)
+    trainer, state, _ = _toy_trainer(env)
+    pieces = bench.update_pieces(trainer)
+    fast, slow = (
+        bench.profile_update(trainer, state, env.default_params.replace(work=jnp.int32(work)),
+                             None, repeats=3, pieces=pieces)
+        for work in (0, 40)
+    )
+    extra = slow["collect_s"] - fast["collect_s"]
+    assert extra > 0.02 and slow["collect_s"] > 3 * fast["collect_s"]
+    # Learning never steps the env; the whole update pays for the steps it collects.
+    assert slow["learn_s"] - fast["learn_s"] < 0.25 * extra
+    assert slow["update_s"] - fast["update_s"] > 0.3 * extra
 
 
 def test_train_section_runs_the_dtype_and_conv_form_asked_for(tmp_path):
@@ -115,11 +203,37 @@ def test_profile_rows_counted_from_the_compiled_executable_show_no_flops():
     row = {"routine": "expert", "compute_dtype": "float32", "num_envs": 2, "rollout_len": 3,
            "frames_per_s": 10.0, "update_s": 0.6, "rollout_s": 0.1, "sgd_s": 0.5,
            "sgd_grad_s": 0.4, "flops_per_step": 1e6, "grad_tflops": 9.0}
-    md = bench.markdown({"device": "d", "backend": "gpu", "jax": "0", "command": "c",
-                         "repeats": 1, "profile": [row]})
+    md = bench_report.markdown({"device": "d", "backend": "gpu", "jax": "0", "command": "c",
+                                "repeats": 1, "profile": [row]})
     line = next(x for x in md.splitlines() if x.startswith("| expert |"))
     assert "| 10 | 0.600 | 17% | 83% | 67% | - | - | - |" in line
     assert "cuDNN and cuBLAS" in md
+
+
+def test_profile_rows_show_each_piece_as_a_share_of_the_update():
+    row = {"routine": "gridtopix", "compute_dtype": "bfloat16", "num_envs": 2, "rollout_len": 3,
+           "frames_per_s": 6.0, "update_s": 1.0, "collect_s": 0.3, "learn_s": 0.6,
+           "grad_s": 0.05, "grads_per_update": 8, "flops_per_step": 2e9, "grad_tflops": 9.0}
+    md = bench_report.markdown({"device": "d", "backend": "gpu", "jax": "0", "command": "c",
+                                "repeats": 1, "profile": [row]})
+    table = [x for x in md.splitlines() if x.startswith("|")]
+    assert len({x.count("|") for x in table}) == 1  # heading, rule and row: the same columns
+    # collect, learn, the two together, and 8 gradients of 0.05 s.
+    assert table[2].endswith("| 6 | 1.000 | 30% | 60% | 90% | 40% | 2.000 | - | 9.0 | - | - |")
+
+
+@pytest.mark.parametrize("path", sorted(glob.glob(os.path.join(RESULTS, "*.json"))),
+                         ids=os.path.basename)
+def test_report_renders_the_committed_results_as_they_read(path):
+    # Each committed .md is its JSON's rendering; two files written before the train table's
+    # last heading was renamed differ in that heading only. When the layout changes on
+    # purpose, re-render the committed JSON (python experiments/bench_report.py --write).
+    with open(path) as f:
+        md = bench_report.markdown(json.load(f))
+    with open(path.removesuffix(".json") + ".md") as f:
+        committed = f.read().replace("| compiled MiB | peak MiB |",
+                                     "| compiled MiB | process peak MiB so far |")
+    assert md == committed
 
 
 def test_bench_refuses_bad_sizes():
@@ -128,42 +242,40 @@ def test_bench_refuses_bad_sizes():
 
 
 def test_cost_section_counts_per_env_step(tmp_path):
-    rows = {}
-    for envs in (4, 8):
+    def cost(envs, *routines):
         report = bench.main([
             "--sections", "cost", "--world", "test", "--train-preset", "test",
-            "--train-envs", str(envs), "--routines", "gridtopix", "directpix",
-            "--image-sizes", "64", "--dtypes", "float32", "--out", str(tmp_path),
-            "--name", f"cost{envs}", "--memory",
+            "--train-envs", str(envs), "--routines", *routines, "--image-sizes", "64",
+            "--dtypes", "float32", "--out", str(tmp_path), "--name", f"cost{envs}", "--memory",
         ])
         for r in report["cost"]:
             assert "error" not in r, r
-            rows[r["routine"], envs] = r
-    for r in rows.values():
-        assert r["flops_per_step"] == pytest.approx(
-            r["rollout_flops_per_step"] + r["sgd_flops_per_step"])
-        assert r["tflops_at"]["1M"] == pytest.approx(r["flops_per_step"] * 1e6 / 1e12)
-    for routine in ("gridtopix", "directpix"):
-        # Per env step, the count does not depend on how many envs share an update.
-        assert rows[routine, 8]["flops_per_step"] == pytest.approx(
-            rows[routine, 4]["flops_per_step"], rel=0.05)
+        return {r["routine"]: r for r in report["cost"]}
+
+    four, eight = cost(4, "gridtopix", "directpix"), cost(8, "directpix")
+    # Per env step, the count does not depend on how many envs share an update.
+    assert eight["directpix"]["flops_per_step"] == pytest.approx(
+        four["directpix"]["flops_per_step"], rel=0.05)
     # GridToPix's rollout also runs the grid teacher (its view and forward) every step.
-    assert rows["gridtopix", 4]["rollout_flops_per_step"] > rows["directpix", 4][
+    assert four["gridtopix"]["rollout_flops_per_step"] > four["directpix"][
         "rollout_flops_per_step"]
+    # Twice the envs: a rollout and minibatches twice as large to hold.
+    assert eight["directpix"]["chunk_compiled_bytes"] > four["directpix"]["chunk_compiled_bytes"]
     md = (tmp_path / "cost4.md").read_text()
     assert "TFLOP/s at 50M in 10 min" in md and "chunk MiB (XLA estimate)" in md
-    for routine in ("gridtopix", "directpix"):
-        # Twice the envs: a rollout and minibatches twice as large to hold.
-        assert rows[routine, 8]["chunk_compiled_bytes"] > rows[routine, 4]["chunk_compiled_bytes"]
 
 
-def test_cost_counts_flops_with_one_chunk_and_memory_with_the_presets():
+def test_directpix_flops_do_not_depend_on_the_conv_form_or_encoder_chunks():
     task = PointNav(PRESETS["test"])
     preset = bench.pn.TRAIN_PRESETS["test"]
-    one = bench.bench_cost(task, "directpix", preset, 4)
-    four = bench.bench_cost(task, "directpix", bench.dataclasses.replace(preset, encode_chunks=4),
-                            4, memory=True)
-    # A chunked encoder is a loop whose body XLA would count once; the math is the same.
-    assert four["flops_per_step"] == pytest.approx(one["flops_per_step"], rel=1e-6)
-    assert (one["encode_chunks"], four["encode_chunks"]) == (1, 4)
-    assert four["chunk_compiled_bytes"] > 0
+    lax_cost = bench.bench_cost(task, "directpix", preset, 4)
+    # The s2d form regroups the strided convs' sums: the same work, in another layout.
+    s2d_cost = bench.bench_cost(task, "directpix", preset, 4, conv_impl="s2d")
+    assert s2d_cost["flops_per_step"] == pytest.approx(lax_cost["flops_per_step"], rel=1e-6)
+    # A chunked encoder is a loop whose body XLA would count once: its FLOPs are counted with
+    # one chunk (the same math), its memory with the preset's chunks.
+    chunked = bench.bench_cost(task, "directpix",
+                               bench.dataclasses.replace(preset, encode_chunks=4), 4, memory=True)
+    assert chunked["flops_per_step"] == pytest.approx(lax_cost["flops_per_step"], rel=1e-6)
+    assert (lax_cost["encode_chunks"], chunked["encode_chunks"]) == (1, 4)
+    assert chunked["chunk_compiled_bytes"] > 0

@@ -35,19 +35,22 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+from bench_report import brief, markdown  # beside this script
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from g2p_envs.core import wrap_for_training
+from g2p_envs.pointnav import PointNav
+from g2p_jax.experiment import device_name
+from g2p_jax.networks import CONV_IMPLS, init_params, make_policy
+from g2p_jax.parallel import make_mesh
+from g2p_jax.rollout import env_view, oracle_teacher, policy_teacher
+from g2p_jax.routines import NEEDS_TEACHER, TrainConfig, Trainer, TrainState
+from g2p_tasks import TASKS
+from g2p_tasks.pointnav import TrainPreset
 
-import pointnav as pn  # noqa: E402  (the PointNav script's presets and configs)
-from bench_report import brief, markdown  # noqa: E402
-
-from g2p_envs.core import wrap_for_training  # noqa: E402
-from g2p_envs.pointnav import PRESETS, REWARD_STRUCTURES, PointNav  # noqa: E402
-from g2p_jax.experiment import device_name  # noqa: E402
-from g2p_jax.networks import CONV_IMPLS, init_params, make_policy  # noqa: E402
-from g2p_jax.parallel import make_mesh  # noqa: E402
-from g2p_jax.rollout import env_view, policy_teacher  # noqa: E402
-from g2p_jax.routines import NEEDS_TEACHER, Trainer  # noqa: E402
+# PointNav's declaration: its worlds, learner presets, routines and configs.
+POINTNAV = TASKS["pointnav"]
+# The reward structure every training benchmark runs (its cost is the same for all).
+REWARD = POINTNAV.reward_structures["terminal"]
 
 
 def device_slug() -> str:
@@ -128,7 +131,7 @@ def time_call(fn: Callable, args: tuple, repeats: int) -> dict:
 def bench_env(task: PointNav, view: str, batch: int, steps: int, repeats: int) -> dict:
     """Frames/s of ``batch`` auto-resetting envs doing step + ``view`` for ``steps`` steps with
     uniformly random actions, all inside one jitted ``lax.scan``."""
-    env = wrap_for_training(task, REWARD_STRUCTURES["terminal"])
+    env = wrap_for_training(task, REWARD)
     params = task.default_params
     step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
     look = jax.vmap(env.view, in_axes=(None, 0, None))
@@ -201,25 +204,28 @@ def bench_mpe(batch: int, steps: int, repeats: int, num_predators: int = 3) -> d
             "ratio": ours_fps / theirs_fps, "ours": res_ours, "jaxmarl": res_theirs}
 
 
-def train_setup(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
+def train_setup(task: PointNav, routine: str, preset: TrainPreset, num_envs: int,
                 updates: int, devices: int = 1, compute_dtype: str = "float32",
-                conv_impl: str = "auto"):
+                conv_impl: str = "auto"
+                ) -> tuple[TrainConfig, Trainer, TrainState, Any, Any]:
     """``(config, trainer, state, env_params, teacher_params)`` for timing ``updates`` updates
-    of ``routine`` with ``num_envs`` environments split over ``devices`` local devices.
-    GridToPix's teacher is a randomly initialised grid network of the preset's sizes: its cost,
-    not its skill, is what is measured."""
-    env = wrap_for_training(task, REWARD_STRUCTURES["terminal"])
+    of ``routine`` (one of PointNav's routines) with ``num_envs`` environments split over
+    ``devices`` local devices. A policy teacher is a randomly initialised grid network of the
+    preset's sizes: its cost, not its skill, is what is measured."""
+    env = wrap_for_training(task, REWARD)
     params = task.default_params
     preset = dataclasses.replace(preset, num_envs=num_envs, expert_num_envs=None)
-    cfg = pn.train_config(routine, preset, None, 0)
+    cfg = POINTNAV.train_config(routine, preset, None, 0)
     cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, compute_dtype=compute_dtype,
                                                            conv_impl=conv_impl))
     steps_per_update = cfg.num_envs * cfg.rollout_len
     cfg = dataclasses.replace(cfg, total_steps=steps_per_update * updates * cfg.num_chunks,
                               shuffle_groups=devices)
     teacher, teacher_params = None, None
-    if cfg.routine in NEEDS_TEACHER:
-        net = make_policy(dataclasses.replace(pn.net_config("grid", preset),
+    if cfg.routine in NEEDS_TEACHER and cfg.teacher == "oracle":
+        teacher = oracle_teacher(env)
+    elif cfg.routine in NEEDS_TEACHER:
+        net = make_policy(dataclasses.replace(POINTNAV.net_config("grid", preset),
                                               conv_impl=conv_impl))
         teacher_params = init_params(net, jax.random.key(1), env.observation_spec("grid", params))
         teacher = policy_teacher(env, "grid", net, teacher_params)
@@ -229,7 +235,7 @@ def train_setup(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: 
     return cfg, trainer, state, params, teacher_params
 
 
-def bench_train(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
+def bench_train(task: PointNav, routine: str, preset: TrainPreset, num_envs: int,
                 updates: int, repeats: int, devices: int = 1, compute_dtype: str = "float32",
                 conv_impl: str = "auto") -> dict:
     """Environment frames/s of ``updates`` training updates of ``routine`` (the trainer's own
@@ -385,7 +391,7 @@ def profile_update(trainer: Trainer, state: Any, env_params: Any, teacher_params
     return out
 
 
-def bench_profile(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
+def bench_profile(task: PointNav, routine: str, preset: TrainPreset, num_envs: int,
                   updates: int, repeats: int, compute_dtype: str = "float32",
                   conv_impl: str = "auto") -> dict:
     """:func:`profile_update` of ``routine``'s first phase on ``task`` (its chunk of
@@ -403,7 +409,7 @@ DTYPES = ["float32", "bfloat16"]
 TARGET_RATES = {"1M": 1_000_000, "200k": 200_000, "50M in 10 min": 50_000_000 / 600}
 
 
-def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: int,
+def bench_cost(task: PointNav, routine: str, preset: TrainPreset, num_envs: int,
                compute_dtype: str = "float32", memory: bool = False,
                conv_impl: str = "lax") -> dict:
     """FLOPs and bytes per env step of ``routine``'s training, from XLA's cost analysis,
@@ -429,7 +435,7 @@ def bench_cost(task: PointNav, routine: str, preset: pn.TrainPreset, num_envs: i
     cfg, trainer, state, env_params, teacher_params = train_setup(
         task, routine, dataclasses.replace(preset, encode_chunks=1), num_envs, 1, 1,
         compute_dtype, conv_impl)
-    extra = {"encode_chunks": pn.net_config(cfg.view, preset).encode_chunks}
+    extra = {"encode_chunks": POINTNAV.net_config(cfg.view, preset).encode_chunks}
     if memory:
         t = time.perf_counter()
         setup = (trainer, state, env_params, teacher_params)
@@ -476,9 +482,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sections", nargs="+", default=["env", "train", "mpe"],
                    choices=["env", "train", "mpe", "profile", "cost"])
-    p.add_argument("--world", default=None, choices=sorted(PRESETS),
+    p.add_argument("--world", default=None, choices=sorted(POINTNAV.world_presets),
                    help="PointNav world preset (default: paper, or test with --quick)")
-    p.add_argument("--train-preset", default=None, choices=sorted(pn.TRAIN_PRESETS),
+    p.add_argument("--train-preset", default=None, choices=sorted(POINTNAV.learner_presets),
                    help="learner sizes (default: paper, or cpu-small with --quick)")
     p.add_argument("--batch-sizes", type=int, nargs="+", default=None,
                    help="env batch sizes (default 1024 4096 16384 32768; 64 256 with --quick)")
@@ -488,7 +494,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="envs of the training benchmark (default: the train preset's)")
     p.add_argument("--train-image", type=int, default=64, help="camera size when training")
     p.add_argument("--updates", type=int, default=None, help="updates per timed train call")
-    p.add_argument("--routines", nargs="+", default=["expert", "directpix", "gridtopix"])
+    p.add_argument("--routines", nargs="+", default=["expert", "directpix", "gridtopix"],
+                   choices=list(POINTNAV.routines))
     p.add_argument("--dtypes", nargs="+", default=None, choices=["float32", "bfloat16"],
                    help="compute dtypes the profile and cost sections compare (default: both) "
                    "and the train section runs (default: float32)")
@@ -544,8 +551,8 @@ def main(argv: list[str] | None = None) -> dict:
         with open(stem + ".md", "w") as f:
             f.write(markdown(report))
 
-    def train_preset() -> pn.TrainPreset:
-        preset = pn.TRAIN_PRESETS[args.train_preset]
+    def train_preset() -> TrainPreset:
+        preset = POINTNAV.learner_presets[args.train_preset]
         if args.encode_chunks is not None:
             preset = dataclasses.replace(preset, encode_chunks=args.encode_chunks)
         return preset
@@ -555,7 +562,7 @@ def main(argv: list[str] | None = None) -> dict:
     def world(image_size: int) -> PointNav:
         if not built:  # built once, on first use (the paper world takes a while)
             t = time.perf_counter()
-            built.append(PointNav(PRESETS[args.world]))
+            built.append(POINTNAV.make_env(POINTNAV.world_presets[args.world], {}))
             report["world_build_s"] = time.perf_counter() - t
             print(f"built the {args.world} world in {report['world_build_s']:.1f}s",
                   file=sys.stderr, flush=True)

@@ -267,7 +267,7 @@ def test_cost_section_counts_per_env_step(tmp_path):
 
 def test_directpix_flops_do_not_depend_on_the_conv_form_or_encoder_chunks():
     task = PointNav(PRESETS["test"])
-    preset = bench.pn.TRAIN_PRESETS["test"]
+    preset = bench.POINTNAV.learner_presets["test"]
     lax_cost = bench.bench_cost(task, "directpix", preset, 4)
     # The s2d form regroups the strided convs' sums: the same work, in another layout.
     s2d_cost = bench.bench_cost(task, "directpix", preset, 4, conv_impl="s2d")

@@ -78,11 +78,15 @@ def one_device_run(name):
 
 
 # Two devices take the same code path as four, with larger shards, and cost another compile
-# per case, so they are in the slow set.
-# A2C differs from PPO only in its loss, not in how anything is reduced across devices.
+# per case, so they are in the slow set. So are three cases whose reductions the default ones
+# share: A2C differs from PPO only in its loss, one shuffle group only in where minibatches
+# are gathered, and distillation alone is the first half of il_then_ppo_cnn.
+SLOW_CASES = ("a2c", "ppo_one_group", "distill_cnn")
+
+
 @pytest.mark.parametrize("devices", [4, pytest.param(2, marks=pytest.mark.slow)])
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "a2c" else n
-                                  for n in sorted(CASES)])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_CASES
+                                  else n for n in sorted(CASES)])
 def test_more_devices_agree_with_one(name, devices):
     ref_params, ref_hist = one_device_run(name)
     _, state, hist = train_chunks(CASES[name], devices, CHUNKS.get(name, 2))
@@ -114,7 +118,7 @@ def straight_run(tmp_path_factory):
     return straight, run(CASES["ppo"], env, env.default_params, straight, progress=False)
 
 
-@pytest.mark.parametrize("first,second", [(4, 1), (1, 4)])
+@pytest.mark.parametrize("first,second", [pytest.param(4, 1, marks=pytest.mark.slow), (1, 4)])
 def test_checkpoints_resume_on_another_device_count(tmp_path, straight_run, first, second):
     env = wrap_for_training(Toy(), REWARD)
     cfg = CASES["ppo"]

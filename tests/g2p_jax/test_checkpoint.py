@@ -46,11 +46,20 @@ def _train_records(out_dir):
     return [{k: v for k, v in r.items() if k not in drop} for r in records]
 
 
-def test_interrupted_run_resumes_exactly(tmp_path):
+@pytest.fixture(scope="module")
+def straight_run(tmp_path_factory):
+    """One uninterrupted run of ``_config()``: (its run dir, its evaluations), the reference
+    that the interrupted runs below must reproduce."""
+    env = wrap_for_training(Toy(), REWARD)
+    straight = str(tmp_path_factory.mktemp("straight"))
+    return straight, run(_config(), env, env.default_params, straight, progress=False)
+
+
+def test_interrupted_run_resumes_exactly(tmp_path, straight_run):
     env = wrap_for_training(Toy(), REWARD)
     cfg = _config()
-    straight, split = str(tmp_path / "straight"), str(tmp_path / "split")
-    full = run(cfg, env, env.default_params, straight, progress=False)
+    straight, full = straight_run
+    split = str(tmp_path / "split")
     # Stop after 2 chunks (as a crash or a time limit would), then resume in a new call.
     run(cfg, env, env.default_params, split, progress=False, max_chunks=2)
     assert checkpoint.latest_step(f"{split}/checkpoints") == 2
@@ -63,10 +72,10 @@ def test_interrupted_run_resumes_exactly(tmp_path):
     assert set(full) == {"@50%", "@100%"}
 
 
-def test_time_limit_stops_after_a_chunk_and_the_run_resumes(tmp_path):
+def test_time_limit_stops_after_a_chunk_and_the_run_resumes(tmp_path, straight_run):
     env = wrap_for_training(Toy(), REWARD)
     cfg = _config()
-    full = run(cfg, env, env.default_params, str(tmp_path / "straight"), progress=False)
+    _, full = straight_run
     split = str(tmp_path / "split")
     # Any chunk outlasts a microsecond: the first call stops after its first chunk.
     partial = run(cfg, env, env.default_params, split, progress=False, time_limit_s=1e-6)
@@ -82,13 +91,13 @@ def test_resuming_with_another_config_is_refused(tmp_path):
         run(_config(seed=9), env, env.default_params, out, progress=False)
 
 
-def test_a_run_saved_before_a_config_field_existed_resumes(tmp_path):
+def test_a_run_saved_before_a_config_field_existed_resumes(tmp_path, straight_run):
     """A checkpoint whose stored config lacks a later-added field (here NetConfig's
     compute_dtype) reads that field's default, so the run resumes rather than refusing."""
     env = wrap_for_training(Toy(), REWARD)
     cfg = _config()
-    straight, split = str(tmp_path / "straight"), str(tmp_path / "split")
-    full = run(cfg, env, env.default_params, straight, progress=False)
+    _, full = straight_run
+    split = str(tmp_path / "split")
     run(cfg, env, env.default_params, split, progress=False, max_chunks=2)
     meta = tmp_path / "split" / "checkpoints" / "2" / "config" / "metadata"
     stored = json.loads(meta.read_text())

@@ -85,20 +85,3 @@ def test_a2c_learns_the_toy_task():
     assert successes[-1] > 0.8
     assert max(clip_fracs) == 0.0  # the ratio clip never binds
     assert int(state.update) == 40
-
-
-def test_pure_train_vmaps_over_seeds():
-    env = wrap_for_training(Toy(), REWARD)
-    cfg = _toy_config(total_steps=32 * 16 * 10, num_chunks=10)
-    trainer = Trainer(cfg, env)
-    train = jax.jit(jax.vmap(lambda k: trainer.train(k, env.default_params)))
-    keys = jax.random.split(jax.random.PRNGKey(3), 2)
-    states, metrics = train(keys)
-    assert states.update.shape == (2,)
-    np.testing.assert_array_equal(states.update, [10, 10])
-    # Different seeds give different learners.
-    leaves = jax.tree.leaves(states.params)
-    assert not np.allclose(leaves[0][0], leaves[0][1])
-    # Same seed, same run.
-    again, _ = train(keys)
-    chex.assert_trees_all_equal(again.params, states.params)

@@ -50,6 +50,7 @@ def test_bench_writes_the_env_and_train_sections(tmp_path):
     assert "| gridtopix | pixels | 64 |" in md and on_disk["jax"] in md
 
 
+@pytest.mark.slow  # a benchmark section's own checks; the default run smokes the others
 def test_mpe_section_times_ours_against_jaxmarl(tmp_path):
     report = bench.main(["--sections", "mpe", "--batch-sizes", "4", "--env-steps", "2",
                          "--repeats", "1", "--out", str(tmp_path), "--name", "mpe"])
@@ -177,6 +178,7 @@ def test_profile_puts_the_env_steps_cost_in_collect_not_learn():
     assert slow["update_s"] - fast["update_s"] > 0.3 * extra
 
 
+@pytest.mark.slow  # a benchmark section's own checks; the default run smokes the others
 def test_train_section_runs_the_dtype_and_conv_form_asked_for(tmp_path):
     report = bench.main([
         "--sections", "train", "--world", "test", "--train-preset", "test", "--train-envs", "4",
@@ -241,6 +243,7 @@ def test_bench_refuses_bad_sizes():
         bench.main(["--batch-sizes", "0"])
 
 
+@pytest.mark.slow  # a benchmark section's own checks; the default run smokes the others
 def test_cost_section_counts_per_env_step(tmp_path):
     def cost(envs, *routines):
         report = bench.main([
@@ -265,6 +268,7 @@ def test_cost_section_counts_per_env_step(tmp_path):
     assert "TFLOP/s at 50M in 10 min" in md and "chunk MiB (XLA estimate)" in md
 
 
+@pytest.mark.slow  # a benchmark section's own checks; the default run smokes the others
 def test_directpix_flops_do_not_depend_on_the_conv_form_or_encoder_chunks():
     task = PointNav(PRESETS["test"])
     preset = bench.POINTNAV.learner_presets["test"]

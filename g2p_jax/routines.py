@@ -62,7 +62,8 @@ class TrainConfig:
         view: the view the learner reads ("grid" or "pixels").
         net: the learner's network.
         num_envs, rollout_len: B vmapped environments, T steps per update.
-        ppo, il: RL and IL hyper-parameters (the optimiser's eps and gradient clip are ppo's).
+        ppo, il: RL and IL hyper-parameters (each phase kind's optimiser takes its own
+            lr, eps and gradient clip from them).
         teacher: what the imitating routines (:data:`NEEDS_TEACHER`) imitate, one of
             :data:`TEACHERS`: ``"policy"`` (a frozen network) or ``"oracle"`` (the task's
             ``oracle_action``); the RL-only routines take the default.

@@ -70,6 +70,10 @@ class Coordination(Env):
         """bool[]: whether the joint action int32[2] is one of the K rewarded pairs."""
         return action[1] == (action[0] + state.shift) % self.num_actions
 
+    def oracle_action(self, state, params):
+        """int32[2]: one valid pair, ``(0, c)`` (a deterministic expert)."""
+        return jnp.stack([jnp.zeros((), jnp.int32), state.shift.astype(jnp.int32)])
+
     def step(self, key, state, action, params):
         ok = self.valid(state, action).astype(jnp.float32)
         state = state.replace(t=state.t + 1, valid=state.valid + ok)

@@ -13,11 +13,12 @@ import pytest
 from coordination_env import REWARD, Coordination
 
 from g2p_envs.core import wrap_for_training
+from g2p_envs.testing import check_env
 from g2p_jax.distill import ILConfig
 from g2p_jax.evaluate import make_evaluate, summarize
 from g2p_jax.networks import JointActorCritic, JointCategorical, NetConfig, init_params
 from g2p_jax.ppo import PPOConfig
-from g2p_jax.rollout import policy_teacher
+from g2p_jax.rollout import oracle_teacher, policy_teacher
 from g2p_jax.routines import TrainConfig, Trainer, make_train
 
 K = 3  # actions per agent: 3 of the 9 joint actions are valid for a given shift
@@ -61,6 +62,11 @@ def _train(cfg, teacher=None, seed=0):
 @functools.cache
 def _trained(components, core):
     return _train(_config(_net(components, core)))
+
+
+def test_the_coordination_task_keeps_the_env_contract():
+    task = Coordination(K, length=4)
+    check_env(task, task.default_params)
 
 
 def test_joint_categorical_matches_a_brute_force_oracle():
@@ -129,14 +135,22 @@ def test_gridtopix_distills_a_joint_teacher_into_a_pixel_student():
     assert float(metrics["entropy"]) > 0.8
 
 
-def test_a_per_agent_teacher_cannot_teach_a_joint_student():
+def test_the_oracle_teaches_a_joint_student_as_a_joint_teacher_only():
     env = _env()
-    from g2p_jax.rollout import oracle_teacher
-
     cfg = _config(_net(K, view="pixels"), routine="gridtopix", view="pixels",
                   teacher="oracle")
-    with pytest.raises(ValueError, match="joint"):
+    with pytest.raises(ValueError, match="per-agent teacher cannot teach a joint student"):
         Trainer(cfg, env, oracle_teacher(env))
+    # As a joint teacher its one-hot target is the encoded pair (0, c): index c.
+    teacher = oracle_teacher(env, joint=True)
+    params = env.default_params
+    state, _ = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(2), 8),
+                                                        params)
+    _, pi = teacher.act((None, params), state, teacher.initial_carry(8, 2), jnp.ones((8,), bool))
+    shift = np.asarray(env.unwrap_state(state).shift)
+    np.testing.assert_array_equal(np.asarray(pi.flat.probs).argmax(-1), shift)
+    np.testing.assert_array_equal(pi.mode(), np.stack([np.zeros(8, int), shift], -1))
+    Trainer(cfg, env, teacher)  # accepted
 
 
 def test_jit_vmap_train_over_seeds_equals_separate_runs():

@@ -42,7 +42,7 @@ from g2p_envs.pointnav import PointNav
 from g2p_jax.experiment import device_name
 from g2p_jax.networks import CONV_IMPLS, init_params, make_policy
 from g2p_jax.parallel import make_mesh
-from g2p_jax.rollout import env_view, oracle_teacher, policy_teacher
+from g2p_jax.rollout import oracle_teacher, policy_teacher
 from g2p_jax.routines import NEEDS_TEACHER, TrainConfig, Trainer, TrainState
 from g2p_tasks import TASKS
 from g2p_tasks.pointnav import TrainPreset
@@ -291,12 +291,9 @@ def update_pieces(trainer: Trainer, chunk_index: int = 0) -> dict[str, Callable]
 
 
 def sgd_shape(trainer: Trainer, chunk_index: int = 0) -> tuple[int, int]:
-    """``(epochs, minibatches)`` of the SGD of one update in chunk ``chunk_index``'s phase:
-    an update takes ``epochs * minibatches`` minibatch gradients."""
-    cfg = trainer.config
-    kind = cfg.phase_of_chunk(chunk_index)[0]
-    hyper = cfg.ppo if kind == "rl" else cfg.il
-    return hyper.num_epochs, hyper.num_minibatches
+    """``(epochs, minibatches)`` of the SGD of one update in chunk ``chunk_index``'s phase
+    (:meth:`Trainer.sgd_shape`)."""
+    return trainer.sgd_shape(trainer.config.phase_of_chunk(chunk_index)[0])
 
 
 def first_minibatch(batch: Any, num_minibatches: int) -> Any:
@@ -318,14 +315,12 @@ def update_cost(trainer: Trainer, state: Any, env_params: Any, teacher_params: A
     ``grads_per_update`` times. ``pieces``: :func:`update_pieces` of the same trainer and
     chunk, if already built (their traces are reused)."""
     pieces = pieces or update_pieces(trainer, chunk_index)
-    env, rows, view = trainer.env, trainer.rows, trainer.config.view
     epochs, minibatches = sgd_shape(trainer, chunk_index)
     _, batch, info = jax.eval_shape(pieces["collect"], state, env_params, teacher_params)
     minibatch = jax.eval_shape(lambda b: first_minibatch(b, minibatches), batch)
     runner = state.runner
-    obs = jax.eval_shape(lambda s, p: rows.obs(env_view(env, view, s, p)),
-                         runner.env_state, env_params)
-    start = jax.eval_shape(rows.start, runner.start)
+    obs = jax.eval_shape(trainer.observe, runner.env_state, env_params)
+    start = jax.eval_shape(trainer.rows.start, runner.start)
     cost = {
         "forward": xla_cost(pieces["forward"].lower(state.params, obs, runner.carry, start)),
         "grad": xla_cost(pieces["grad"].lower(state.params, minibatch, info["clip"])),

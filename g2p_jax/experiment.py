@@ -129,18 +129,20 @@ def mesh_for(devices: int) -> Mesh | None:
 
 
 def prepare_run(name: str, routine: RoutineSpec, runs_dir: str, args: argparse.Namespace,
-                env: Env, teacher_routine: str) -> tuple[str, Teacher | None, str | None]:
+                env: Env, teacher_routine: str, joint: bool = False
+                ) -> tuple[str, Teacher | None, str | None]:
     """``(run_dir, teacher, teacher_path)`` of the run ``name`` of ``routine``: the run
     directory ``runs_dir/name`` (emptied under ``--fresh``) and, for a routine that imitates,
-    its teacher: the env's oracle, or a policy loaded from ``--teacher`` or else from this
-    preset's run of ``teacher_routine``, with a clear exit when there is none yet."""
+    its teacher: the env's oracle (over joint actions when the student's policy is
+    ``joint``), or a policy loaded from ``--teacher`` or else from this preset's run of
+    ``teacher_routine``, with a clear exit when there is none yet."""
     run_dir = os.path.join(runs_dir, name)
     if args.fresh and os.path.isdir(run_dir):
         shutil.rmtree(run_dir)
     if not routine.needs_teacher:
         return run_dir, None, None
     if routine.teacher == "oracle":
-        return run_dir, oracle_teacher(env), None
+        return run_dir, oracle_teacher(env, joint=joint), None
     teacher_path = args.teacher or os.path.join(runs_dir, teacher_routine)
     if not os.path.exists(teacher_path):
         raise SystemExit(f"{name} needs a teacher: run --routine {teacher_routine} first or "
@@ -359,7 +361,8 @@ def main(spec: TaskSpec, argv: list[str] | None = None) -> dict:
         if out_of_time(deadline, name):
             break
         run_dir, teacher, teacher_path = prepare_run(name, spec.routines[name], runs_dir, args,
-                                                     env, spec.teacher_routine)
+                                                     env, spec.teacher_routine,
+                                                     joint=configs[name].net.joint)
         done = run_and_record(configs[name], env, task.default_params, summary, results_dir,
                               run_dir, command, metrics={m.name: m.key for m in spec.metrics},
                               teacher=teacher, teacher_path=teacher_path, run_info=dict(settings),

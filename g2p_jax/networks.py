@@ -353,6 +353,20 @@ def reset_carry(carry: Carry, start: jax.Array) -> Carry:
     )
 
 
+def joint_index(actions: jax.Array, num_actions: int) -> jax.Array:
+    """int32[..., A] per-agent actions -> int32[...] joint indices
+    ``sum_a x_a * n ** (A - 1 - a)`` (agent 0 most significant)."""
+    weights = num_actions ** jnp.arange(actions.shape[-1] - 1, -1, -1)
+    return (actions * weights).sum(-1).astype(jnp.int32)
+
+
+def joint_actions(index: jax.Array, num_agents: int, num_actions: int) -> jax.Array:
+    """int32[...] joint indices -> int32[..., A] per-agent actions (inverse of
+    :func:`joint_index`)."""
+    weights = num_actions ** jnp.arange(num_agents - 1, -1, -1)
+    return ((index[..., None] // weights) % num_actions).astype(jnp.int32)
+
+
 class JointCategorical(distrax.Distribution):
     """A categorical distribution over the joint actions of ``A`` agents with ``n`` actions
     each: batch shape ``[...]``, events int32[..., A].
@@ -380,13 +394,11 @@ class JointCategorical(distrax.Distribution):
 
     def encode(self, actions: jax.Array) -> jax.Array:
         """int32[..., A] per-agent actions -> int32[...] joint indices."""
-        weights = self.num_actions ** jnp.arange(self.num_agents - 1, -1, -1)
-        return (actions * weights).sum(-1).astype(jnp.int32)
+        return joint_index(actions, self.num_actions)
 
     def decode(self, index: jax.Array) -> jax.Array:
         """int32[...] joint indices -> int32[..., A] per-agent actions."""
-        weights = self.num_actions ** jnp.arange(self.num_agents - 1, -1, -1)
-        return ((index[..., None] // weights) % self.num_actions).astype(jnp.int32)
+        return joint_actions(index, self.num_agents, self.num_actions)
 
     def _sample_n(self, key: jax.Array, n: int) -> jax.Array:
         return self.decode(self.flat.sample(seed=key, sample_shape=n))
@@ -609,15 +621,9 @@ def make_policy(config: NetConfig) -> Policy:
     return JointActorCritic(config) if config.joint else ActorCritic(config)
 
 
-def policy_rows(policy: Policy, num_envs: int, num_agents: int) -> int:
-    """Rows of ``policy``'s batch for ``num_envs`` environments: one per environment for a
-    joint policy, one per (environment, agent) otherwise."""
-    return num_envs if policy.joint else num_envs * num_agents
-
-
 def initial_carry(policy: Policy, num_envs: int, num_agents: int) -> Carry:
-    """``policy``'s zero recurrent state for ``num_envs`` environments (rows as
-    :func:`policy_rows`)."""
+    """``policy``'s zero recurrent state for ``num_envs`` environments: leaves ``[num_envs,
+    num_agents, ...]`` for a joint policy, ``[num_envs * num_agents, ...]`` otherwise."""
     if policy.joint:
         return policy.initial_carry(num_envs, num_agents)
     return policy.initial_carry(num_envs * num_agents)
@@ -632,5 +638,5 @@ def init_params(
     a = next(iter(dummy.values())).shape[0]
     if network.joint:
         dummy = jax.tree.map(lambda v: v[None], dummy)
-    n = policy_rows(network, 1, a)
-    return network.init(key, dummy, initial_carry(network, 1, a), jnp.ones((n,), bool))
+    rows = 1 if network.joint else a
+    return network.init(key, dummy, initial_carry(network, 1, a), jnp.ones((rows,), bool))

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from g2p_envs.core import Env
-from g2p_jax.networks import Carry, JointCategorical, Policy, flat_distribution
+from g2p_jax.networks import Carry, JointCategorical, Policy, flat_distribution, joint_index
 from g2p_jax.networks import initial_carry as initial_carry_of
 
 # apply(params, obs rows, carry, start rows) -> (carry, pi: a distrax distribution, value)
@@ -95,9 +95,6 @@ class Rows(NamedTuple):
             return jnp.broadcast_to(done[:, None], done.shape + (self.num_agents,))
         return jnp.repeat(done, self.num_agents)
 
-    def num_rows(self, num_envs: int) -> int:
-        return num_envs if self.joint else num_envs * self.num_agents
-
 
 def rows_of(network: Any, env: Env) -> Rows:
     """The :class:`Rows` of a policy module (``network.joint``) on ``env``."""
@@ -136,16 +133,6 @@ def env_view(env: Env, name: str, env_state: Any, env_params: Any) -> dict[str, 
     return jax.vmap(env.view, in_axes=(None, 0, None))(name, env_state, env_params)
 
 
-def batched_view(env: Env, name: str, env_state: Any, env_params: Any) -> dict[str, jax.Array]:
-    """The view ``name`` of B states, folded to ``[B * A, ...]`` leaves."""
-    return jax.tree.map(fold_agents, env_view(env, name, env_state, env_params))
-
-
-def agent_start(start: jax.Array, num_agents: int) -> jax.Array:
-    """bool[B] -> bool[B * A]."""
-    return jnp.repeat(start, num_agents)
-
-
 def policy_teacher(env: Env, view: str, network: Any, params: Any) -> Teacher:
     """A frozen policy module (``network``, e.g. a loaded grid expert) as a teacher that reads
     the ``view`` of the env state. ``act`` takes ``(net_params, env_params)`` as its params."""
@@ -175,8 +162,8 @@ def oracle_teacher(env: Env, *, joint: bool = False) -> Teacher:
         _, env_params = params
         action = jax.vmap(env.oracle_action, in_axes=(0, None))(env_state, env_params)
         if joint:
-            index = JointCategorical(a, n, probs=jnp.ones((1, n**a))).encode(action)
-            return carry, JointCategorical(a, n, probs=jax.nn.one_hot(index, n**a))
+            one_hot = jax.nn.one_hot(joint_index(action, n), n**a)
+            return carry, JointCategorical(a, n, probs=one_hot)
         return carry, distrax.Categorical(probs=jax.nn.one_hot(fold_agents(action), n))
 
     def initial_carry(num_envs: int, num_agents: int) -> Carry:

@@ -183,6 +183,12 @@ class TrainState(struct.PyTreeNode):
     update: jax.Array
 
 
+def _update_keys(state: TrainState) -> jax.Array:
+    """The keys of one update, uint32[3, 2]: the next state's, the rollout's and the SGD's
+    (each piece of an update takes its own from the state, so the pieces run alone too)."""
+    return jax.random.split(state.key, 3)
+
+
 class Trainer:
     """Builds the update functions of one routine for one env (wrapped for training).
 
@@ -250,6 +256,17 @@ class Trainer:
         """``tree`` (env or teacher params) copied to every device of the mesh."""
         return tree if self.mesh is None else jax.device_put(tree, replicated(self.mesh))
 
+    def observe(self, env_state: Any, env_params: Any) -> dict[str, jax.Array]:
+        """The learner's observation of B env states, laid out as its rows (leaves
+        ``[R, ...]``)."""
+        return self.rows.obs(env_view(self.env, self.config.view, env_state, env_params))
+
+    def sgd_shape(self, kind: str) -> tuple[int, int]:
+        """``(epochs, minibatches)`` of one update's SGD in a phase of ``kind`` ("rl" or
+        "il"): ``epochs * minibatches`` minibatch gradients."""
+        hyper = self.config.ppo if kind == "rl" else self.config.il
+        return hyper.num_epochs, hyper.num_minibatches
+
     def apply(self, params, obs, carry, start):
         """The learner: ``(params, obs rows, carry, start bool[R]) -> (carry, pi, value)``."""
         return self.network.apply(params, obs, carry, start)
@@ -267,7 +284,7 @@ class Trainer:
         """
         cfg = self.config
         progress = (state.update - phase_start).astype(jnp.float32) / phase_len
-        _, key_rollout, _ = jax.random.split(state.key, 3)
+        _, key_rollout, _ = _update_keys(state)
         runner0 = state.runner
         if kind == "rl":
             ppo = cfg.ppo
@@ -278,7 +295,7 @@ class Trainer:
                 self.env, env_params, cfg.view, self.apply, state.params, runner0,
                 key_rollout, cfg.rollout_len, rows=self.rows,
             )
-            last_obs = self.rows.obs(env_view(self.env, cfg.view, runner.env_state, env_params))
+            last_obs = self.observe(runner.env_state, env_params)
             last_start = self.rows.start(runner.start)
             _, _, last_value = self.apply(state.params, last_obs, runner.carry, last_start)
             batch = (runner0.carry, ppo_batch(tr, last_value, ppo))
@@ -307,9 +324,8 @@ class Trainer:
         """The learning half of one update: epochs of minibatch SGD on ``batch`` (from
         :meth:`collect`) at ``info``'s learning rate. Returns ``(params, opt_state, aux)``."""
         cfg = self.config
-        _, _, key_sgd = jax.random.split(state.key, 3)
-        epochs, minibatches = ((cfg.ppo.num_epochs, cfg.ppo.num_minibatches) if kind == "rl"
-                               else (cfg.il.num_epochs, cfg.il.num_minibatches))
+        _, _, key_sgd = _update_keys(state)
+        epochs, minibatches = self.sgd_shape(kind)
         opt_state = set_learning_rate(state.opt_state, info["lr"])
         return sgd_epochs(
             self.loss_fn(kind, info["clip"]), self.txs[kind], state.params, opt_state, batch,
@@ -322,7 +338,7 @@ class Trainer:
         runner, batch, info = self.collect(kind, state, env_params, teacher_params,
                                            phase_start, phase_len)
         params, opt_state, aux = self.learn(kind, state, batch, info)
-        key, _, _ = jax.random.split(state.key, 3)
+        key, _, _ = _update_keys(state)
         metrics = {**aux, **{k: v for k, v in info.items() if k != "clip"}}
         return TrainState(params, opt_state, runner, key, state.update + 1), metrics
 

@@ -41,16 +41,21 @@ class RewardParts(NamedTuple):
         progress: f32[num_agents]; the goal-dependent shaping term in reward units
             (PointNav: d_{t-1} - d_t in metres of geodesic distance).
         indep: f32[num_agents]; the goal-independent term in reward units (PointNav: -0.01).
+        terms: None, or named parts of ``indep`` (each f32[num_agents], included in it) that a
+            reward structure may leave out (:attr:`RewardStructure.drop`; FurnMove's
+            ``"failed_action"``). The same names on every step of a task.
     """
 
     success: jax.Array
     progress: jax.Array
     indep: jax.Array
+    terms: dict[str, jax.Array] | None = None
 
     @classmethod
-    def zeros(cls, num_agents: int) -> RewardParts:
+    def zeros(cls, num_agents: int, terms: tuple[str, ...] | None = None) -> RewardParts:
+        """All parts zero (``terms``: the names of the task's named terms, if any)."""
         z = jnp.zeros((num_agents,), jnp.float32)
-        return cls(z, z, z)
+        return cls(z, z, z, None if terms is None else {name: z for name in terms})
 
 
 class TimeStep(struct.PyTreeNode):
@@ -96,20 +101,31 @@ class RewardStructure(struct.PyTreeNode):
         alpha: decay of the success reward with the time taken (PointNav terminal: 0.9).
         progress_weight: 1.0 for shaped structures, 0.0 for terminal ones.
         indep_weight: weight on the goal-independent term (PointNav: 1 shaped, 0 terminal).
-        name: ``"terminal"`` or ``"shaped"`` (static).
+        drop: names of :attr:`RewardParts.terms` left out of the goal-independent term (static;
+            e.g. FurnMove's appendix variant without the failed-action penalty).
+        name: the structure's name, e.g. ``"terminal"`` or ``"shaped"`` (static).
     """
 
     success_reward: float = 1.0
     alpha: float = 0.0
     progress_weight: float = 0.0
     indep_weight: float = 0.0
+    drop: tuple[str, ...] = struct.field(pytree_node=False, default=())
     name: str = struct.field(pytree_node=False, default="terminal")
 
     def __call__(self, ts: TimeStep) -> jax.Array:
         """Reward f32[num_agents] for one time step."""
         parts = ts.reward_parts
         success = self.success_reward * (1.0 - self.alpha * ts.time_frac) * parts.success
-        return success + self.progress_weight * parts.progress + self.indep_weight * parts.indep
+        indep = parts.indep
+        if self.drop:
+            terms = parts.terms or {}
+            missing = [name for name in self.drop if name not in terms]
+            if missing:
+                raise ValueError(f"reward structure {self.name!r} drops {missing}, which the "
+                                 f"task does not report (its terms: {sorted(terms)})")
+            indep = indep - sum(terms[name] for name in self.drop)
+        return success + self.progress_weight * parts.progress + self.indep_weight * indep
 
 
 class Env(Generic[State, Params]):
@@ -130,7 +146,9 @@ class Env(Generic[State, Params]):
 
     - fixed evaluation episodes, :meth:`reset_eval` and :meth:`num_eval_episodes`
       (:attr:`has_eval_episodes`);
-    - the task's privileged expert, :meth:`oracle_action` (:attr:`has_oracle`).
+    - the task's privileged expert, :meth:`oracle_action` (:attr:`has_oracle`);
+    - the coordination type of every joint action, :meth:`coordination`
+      (:attr:`has_coordination`).
 
     A task without an optional hook simply does not define it: the flag is then False (it
     checks whether the class overrides the base method) and calling the base method raises
@@ -224,6 +242,21 @@ class Env(Generic[State, Params]):
         """Whether :meth:`oracle_action` is provided."""
         return _overrides(self, "oracle_action")
 
+    # ------------------------------------------------------------ optional: coordination
+    def coordination(self, state: State, params: Params) -> jax.Array:
+        """*Optional.* For tasks whose agents must coordinate: the coordination type of every
+        joint action in ``state``, int32[num_actions ** num_agents] (joint index with agent 0
+        most significant, as :func:`g2p_jax.networks.joint_index`): -1 for an uncoordinated
+        pair (it fails), 0 for a valid pair of individual actions, > 0 for a valid joint
+        action. Evaluation scores a policy's probability mass on uncoordinated actions from it,
+        and coordination losses (CORDIAL) read it."""
+        raise NotImplementedError(f"{type(self).__name__} declares no coordination types")
+
+    @property
+    def has_coordination(self) -> bool:
+        """Whether :meth:`coordination` is provided."""
+        return _overrides(self, "coordination")
+
     # ------------------------------------------------------------ helpers
     def check_view_name(self, name: str) -> None:
         """Raises ``ValueError`` unless ``name`` is one of :attr:`view_names`."""
@@ -295,6 +328,13 @@ class Wrapper(Env[State, Params]):
     @property
     def has_oracle(self) -> bool:
         return self.env.has_oracle
+
+    def coordination(self, state: Any, params: Params) -> jax.Array:
+        return self.env.coordination(self.inner_state(state), params)
+
+    @property
+    def has_coordination(self) -> bool:
+        return self.env.has_coordination
 
     @property
     def unwrapped(self) -> Env:

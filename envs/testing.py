@@ -49,6 +49,8 @@ The contracts (their names, as they appear in messages, are the ``CONTRACTS`` co
   keys are those of ``reset``; the wrapped env provides ``reset_eval`` too.
 - ``oracle action`` (when ``has_oracle``): int32[num_agents] in ``[0, num_actions)`` on the
   rollout's states.
+- ``coordination types`` (when ``has_coordination``): int32[num_actions ** num_agents], each
+  >= -1, on the rollout's states.
 
 It costs one compile each of the wrapped ``reset``, ``step`` and views (plus ``reset_eval`` and
 ``oracle_action``) and an eager rollout of ``num_steps + 1`` steps: keep ``num_steps`` small
@@ -85,8 +87,9 @@ FINITE = "finite values"
 AUTO_RESET = "auto-reset"
 EVAL = "fixed evaluation episodes"
 ORACLE = "oracle action"
+COORDINATION = "coordination types"
 CONTRACTS = (STATIC, TRACE, TIMESTEP, METRIC_KEYS, STATE, VIEW_NAME, VIEW_SPEC, AGENT_AXIS,
-             DETERMINISM, JIT, TRACES, VMAP, FINITE, AUTO_RESET, EVAL, ORACLE)
+             DETERMINISM, JIT, TRACES, VMAP, FINITE, AUTO_RESET, EVAL, ORACLE, COORDINATION)
 
 # A structure that weighs every reward part, so the auto-reset check sees all of them.
 _ALL_PARTS = RewardStructure(success_reward=1.0, alpha=0.5, progress_weight=1.0,
@@ -152,6 +155,7 @@ def check_env(
     c.compiled_rollout()
     c.eval_episodes_compiled()
     c.oracle_compiled()
+    c.coordination_compiled()
 
 
 class _Checker:
@@ -310,10 +314,16 @@ class _Checker:
             self.fail(TIMESTEP, f"{where} returned a {type(ts).__name__}, not a TimeStep")
         if not isinstance(ts.reward_parts, RewardParts):
             self.fail(TIMESTEP, f"{where}: reward_parts is a {type(ts.reward_parts).__name__}")
-        want = {f"reward_parts.{f}": ((n,), jnp.float32) for f in RewardParts._fields}
+        parts = {f: getattr(ts.reward_parts, f) for f in ("success", "progress", "indep")}
+        terms = ts.reward_parts.terms
+        if terms is not None and not isinstance(terms, Mapping):
+            self.fail(TIMESTEP, f"{where}: reward_parts.terms is a {type(terms).__name__}, "
+                                "not a dict")
+        parts.update({f"terms[{k!r}]": v for k, v in (terms or {}).items()})
+        want = {f"reward_parts.{f}": ((n,), jnp.float32) for f in parts}
         want.update(terminated=((), jnp.bool_), truncated=((), jnp.bool_),
                     time_frac=((), jnp.float32), reward=((n,), jnp.float32))
-        got = {f"reward_parts.{f}": getattr(ts.reward_parts, f) for f in RewardParts._fields}
+        got = {f"reward_parts.{f}": v for f, v in parts.items()}
         got.update(terminated=ts.terminated, truncated=ts.truncated, time_frac=ts.time_frac,
                    reward=ts.reward)
         if not isinstance(ts.metrics, Mapping):
@@ -363,7 +373,9 @@ class _Checker:
         ts0 = self.first[1]
         with self.contract(TIMESTEP, "reset's TimeStep"):
             assert not bool(ts0.terminated) and not bool(ts0.truncated), "reset is done"
-            chex.assert_trees_all_equal(ts0.reward_parts, RewardParts.zeros(self.env.num_agents))
+            terms = ts0.reward_parts.terms
+            zeros = RewardParts.zeros(self.env.num_agents, None if terms is None else tuple(terms))
+            chex.assert_trees_all_equal(ts0.reward_parts, zeros)
             assert float(ts0.time_frac) == 0.0, f"time_frac is {float(ts0.time_frac)}, not 0"
         for t, (_, ts, _) in enumerate(self.traj):
             frac = float(ts.time_frac)
@@ -516,6 +528,20 @@ class _Checker:
             chex.assert_trees_all_equal(_take(0, states), _take(2, states))
         with self.contract(JIT, "jit(vmap(reset_eval)) of index 0 against the eager one"):
             self.close(_take(0, states), self.eval_first)
+
+    def coordination_compiled(self) -> None:
+        if not self.env.has_coordination:
+            return
+        env, params = self.env, self.params
+        size = env.num_actions ** env.num_agents
+        states = jax.tree.map(lambda *x: jnp.stack(x), *self.states)
+        with self.contract(COORDINATION, "coordination on the rollout's states"):
+            spec = jax.eval_shape(env.coordination, self.states[0], params)
+            assert (tuple(spec.shape), spec.dtype) == ((size,), jnp.int32), (
+                f"it returns {spec.dtype}{list(spec.shape)}, not int32[{size}]")
+            got = np.asarray(jax.jit(jax.vmap(env.coordination, in_axes=(0, None)))(
+                states, params))
+            assert got.min() >= -1, f"types {sorted(set(got.ravel().tolist()))} below -1"
 
     def oracle_compiled(self) -> None:
         if not self.env.has_oracle:

@@ -121,7 +121,7 @@ def ray_directions(heading: jax.Array, camera: Camera) -> jax.Array:
     return forward[None, :] + x_cam[:, None] * right[None, :]
 
 
-def _first_crossing_hit(
+def _crossings(
     lookup: Lookup,
     shape: tuple[int, int],
     cell: float,
@@ -130,10 +130,13 @@ def _first_crossing_hit(
     axis: int,
     count: int,
 ):
-    """First solid cell entered across grid lines of constant coordinate ``axis``.
+    """Every cell entered across the first ``count`` grid lines of constant coordinate ``axis``.
 
-    Returns (t f32[W] (+inf if none), material int32[W], prev cell (ia, ib) int32[W] each,
-    the coordinate along the face f32[W]).
+    Returns ``(t, material, entered_a, cb, b_coord, inside, moving)``: the ray parameter
+    f32[W, K] of each crossing, the entered cell's material int32[W, K] (OUTSIDE_MATERIAL off
+    the grid), its index along ``axis`` int32[W, K] and across it (clipped) int32[W, K], the
+    coordinate along the face f32[W, K], whether the cell is inside the grid bool[W, K], and
+    whether the ray moves along ``axis`` at all bool[W].
     """
     other = 1 - axis
     p_a, p_b = pos[axis], pos[other]
@@ -155,6 +158,27 @@ def _first_crossing_hit(
     ix, iy = (ca, cb) if axis == 0 else (cb, ca)
     material, _ = lookup(ix, iy)
     material = jnp.where(inside, material, OUTSIDE_MATERIAL)
+    return t, material, entered_a, cb, b_coord, inside, moving
+
+
+def _first_crossing_hit(
+    lookup: Lookup,
+    shape: tuple[int, int],
+    cell: float,
+    pos: jax.Array,
+    dirs: jax.Array,
+    axis: int,
+    count: int,
+):
+    """First solid cell entered across grid lines of constant coordinate ``axis``.
+
+    Returns (t f32[W] (+inf if none), material int32[W], prev cell (ia, ib) int32[W] each,
+    the coordinate along the face f32[W]).
+    """
+    t, material, entered_a, cb, b_coord, _, moving = _crossings(
+        lookup, shape, cell, pos, dirs, axis, count)
+    n_a = shape[axis]
+    positive = dirs[:, axis] > 0
     solid = (material > 0) & moving[:, None]
     first = jnp.argmax(solid, axis=1)
     found = jnp.any(solid, axis=1)
@@ -269,3 +293,81 @@ def render(
     """
     hits = cast_columns(lookup, shape, cell, pos, heading, camera)
     return shade(hits, palette, camera, pos, heading)
+
+
+def render_blocks(
+    layers: tuple[Lookup, ...],
+    shape: tuple[int, int],
+    cell: float,
+    pos: jax.Array,
+    heading: jax.Array,
+    palette: Palette,
+    heights: jax.Array,
+    camera: Camera,
+) -> jax.Array:
+    """First-person RGB image uint8[H, W, 3] of coloured blocks of their own heights.
+
+    Unlike :func:`render`, where every solid cell is a wall from the floor to
+    ``wall_height_m``, a cell of material m here is a block from ``heights[m, 0]`` to
+    ``heights[m, 1]`` metres, so the camera sees over low blocks (a dresser) and under raised
+    ones (a lifted TV). ``layers`` are lookups over the same grid whose blocks can share a cell
+    (one block per layer and cell): a TV held above a dresser.
+
+    A pixel shows the nearest crossing into a block whose height range contains the height of
+    the pixel's ray at that crossing's depth. Crossings into a block's further cells fill in
+    its top as seen from above, at cell resolution. Colours: ``palette.solid[m, 0]`` with the
+    faces of constant y darker and distance fog, floor and ceiling as in :func:`shade`.
+
+    Args:
+        layers: lookups ``(ix, iy) -> (material, region)`` (region unused; 0 = no block).
+        shape, cell: the grid's (NX, NY) and cell size in metres (static).
+        pos: f32[2] camera position (m); heading: f32[] radians (0 = +x, counter-clockwise).
+        palette: colours, ``solid`` uint8[M, R, 3]; heights: f32[M, 2] (bottom, top) in metres.
+        camera: static :class:`Camera`.
+    """
+    dirs = ray_directions(heading, camera)
+    ts, mats, faces, alongs = [], [], [], []
+    for lookup in layers:
+        for axis in (0, 1):
+            count = camera.max_crossings or shape[axis]
+            t, material, _, _, b_coord, inside, moving = _crossings(
+                lookup, shape, cell, pos, dirs, axis, count)
+            solid = (material > 0) & inside & moving[:, None]
+            ts.append(jnp.where(solid, t, jnp.inf))
+            mats.append(jnp.where(solid, material, 0))
+            faces.append(jnp.full(t.shape, axis, jnp.int32))
+            alongs.append(b_coord)
+    t = jnp.concatenate(ts, axis=1)  # [W, N]
+    material = jnp.concatenate(mats, axis=1)
+    face = jnp.concatenate(faces, axis=1)
+    along = jnp.concatenate(alongs, axis=1)
+
+    height, focal = camera.height, camera.focal
+    cam_h = camera.camera_height_m
+    v = (height / 2 - jnp.arange(height, dtype=jnp.float32) - 0.5) / focal  # [H]
+    z = cam_h + v[:, None, None] * jnp.where(jnp.isfinite(t), t, 0.0)[None]  # [H, W, N]
+    lo, hi = heights[material, 0], heights[material, 1]  # [W, N]
+    covered = jnp.isfinite(t)[None] & (z >= lo[None]) & (z <= hi[None])
+    depth_all = jnp.where(covered, t[None], jnp.inf)
+    nearest = jnp.argmin(depth_all, axis=-1)  # [H, W]
+    depth = jnp.take_along_axis(depth_all, nearest[..., None], axis=-1)[..., 0]
+    hit = jnp.isfinite(depth)
+    pick = lambda x: jnp.take_along_axis(  # noqa: E731
+        jnp.broadcast_to(x[None], depth_all.shape), nearest[..., None], axis=-1)[..., 0]
+    fog = lambda d: 1.0 / (1.0 + d / camera.fog_m)  # noqa: E731
+    base = palette.solid[pick(material), 0].astype(jnp.float32)  # [H, W, 3]
+    shade_ = jnp.where(pick(face) == 0, 1.0, 0.75)
+    stripe = 1.0 - 0.14 * (jnp.floor(pick(along) / palette.stripe_m) % 2)
+    block_rgb = base * (shade_ * stripe * fog(jnp.where(hit, depth, 0.0)))[..., None]
+
+    floor_depth = cam_h / jnp.maximum(-v, 1e-6)  # [H]
+    points = pos[None, None, :] + floor_depth[:, None, None] * dirs[None, :, :]
+    tiles = jnp.floor(points / palette.tile_m).astype(jnp.int32)
+    checker = (tiles[..., 0] + tiles[..., 1]) % 2
+    floor_rgb = palette.floor.astype(jnp.float32)[checker] * fog(floor_depth)[:, None, None]
+    ceil_depth = (camera.wall_height_m - cam_h) / jnp.maximum(v, 1e-6)
+    ceil_rgb = palette.ceiling.astype(jnp.float32)[None, None, :] * fog(ceil_depth)[:, None, None]
+    empty = jnp.where((v < 0)[:, None, None], floor_rgb, jnp.broadcast_to(ceil_rgb,
+                                                                           floor_rgb.shape))
+    img = jnp.where(hit[..., None], block_rgb, empty)
+    return jnp.clip(jnp.round(img), 0, 255).astype(jnp.uint8)

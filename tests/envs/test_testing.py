@@ -112,7 +112,7 @@ class TeamRewardParts(Toy):
 
     def step(self, key, state, action, params):
         state, ts = super().step(key, state, action, params)
-        parts = RewardParts(*(p.sum() for p in ts.reward_parts))
+        parts = RewardParts(*(p.sum() for p in ts.reward_parts[:3]))
         return state, ts.replace(reward_parts=parts)
 
 

@@ -8,9 +8,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from g2p_envs.core import AutoReset, Env
+from g2p_envs.core import AutoReset, Env, EpisodeStats
 from g2p_jax.networks import Policy, initial_carry
-from g2p_jax.rollout import env_view, rows_of
+from g2p_jax.rollout import Rows, env_view, rows_of
+
+# The per-episode scores of a policy's distribution on an env with coordination types.
+POLICY_METRICS = ("invalid_mass", "tvd")
 
 
 def scoring_env(env: Env) -> Env:
@@ -35,6 +38,12 @@ def make_evaluate(
     those of the step that ended it. Actions are sampled (habitat's default) unless
     ``deterministic`` (the distribution's mode).
 
+    On an env with coordination types (:attr:`~g2p_envs.core.Env.has_coordination`) each
+    episode also scores the policy's distribution, averaged over the episode's steps:
+    ``invalid_mass`` (its probability of an uncoordinated joint action) and ``tvd`` (its total
+    variation distance from the product of its per-agent marginals; 0 for a policy of
+    independent agents).
+
     ``block_size`` (default: the task's ``eval_block_size``, else all at once) runs the episodes
     in consecutive blocks of that many, one after another (``lax.map``), block ``b`` with key
     ``fold_in(key, b)``. Why: on XLA's CPU backend, batches of a few hundred MJX predator-prey
@@ -48,6 +57,10 @@ def make_evaluate(
     if not env.has_eval_episodes:
         raise ValueError(f"{type(env.unwrapped).__name__} has no fixed evaluation episodes "
                          "(reset_eval, num_eval_episodes) to score a policy on")
+    policy_metric_names = POLICY_METRICS if env.has_coordination else ()
+    if policy_metric_names and not isinstance(env, EpisodeStats):
+        raise ValueError("scoring a policy's coordination needs episode lengths: evaluate the "
+                         "env as trained (wrap_for_training)")
     num = env.num_eval_episodes(split)
     block_size = block_size or env.eval_block_size or num
     if block_size < 1:
@@ -61,27 +74,36 @@ def make_evaluate(
         finished = jnp.zeros((n,), bool)
         metrics = jax.tree.map(jnp.zeros_like, ts.metrics)
 
+        policy_sums = {name: jnp.zeros((n,), jnp.float32) for name in policy_metric_names}
+
         def cond(loop):
-            t, _, _, finished, _, _ = loop
+            t, _, _, finished, _, _, _ = loop
             return jnp.logical_and(t < env.max_steps + 1, ~finished.all())
 
         def body(loop):
-            t, state, carry, finished, metrics, key = loop
+            t, state, carry, finished, metrics, sums, key = loop
             key, key_act, key_step = jax.random.split(key, 3)
             obs = rows.obs(env_view(env, view, state, env_params))
             start = rows.start(jnp.full((n,), t == 0))
             carry, pi, _ = network.apply(params, obs, carry, start)
             action = pi.mode() if deterministic else pi.sample(seed=key_act)
+            if policy_metric_names:
+                scores = coordination_scores(env, state, env_params, pi, rows)
+                sums = {k: v + jnp.where(finished, 0.0, scores[k]) for k, v in sums.items()}
             state, ts = step(
                 jax.random.split(key_step, n), state, rows.env_action(action), env_params,
             )
             new = jnp.logical_and(ts.done, ~finished)
             metrics = jax.tree.map(lambda m, v: jnp.where(new, v, m), metrics, ts.metrics)
-            return t + 1, state, carry, jnp.logical_or(finished, ts.done), metrics, key
+            return t + 1, state, carry, jnp.logical_or(finished, ts.done), metrics, sums, key
 
-        loop = (jnp.asarray(0), state, carry, finished, metrics, key)
-        _, _, _, finished, metrics, _ = jax.lax.while_loop(cond, body, loop)
-        return {**metrics, "finished": finished.astype(jnp.float32)}
+        loop = (jnp.asarray(0), state, carry, finished, metrics, policy_sums, key)
+        _, _, _, finished, metrics, sums, _ = jax.lax.while_loop(cond, body, loop)
+        out = {**metrics, "finished": finished.astype(jnp.float32)}
+        if policy_metric_names:
+            steps = jnp.maximum(metrics["length"], 1.0)
+            out.update({k: v / steps for k, v in sums.items()})
+        return out
 
     def evaluate(params: Any, env_params: Any, key: jax.Array) -> dict[str, jax.Array]:
         if num_blocks == 1:
@@ -94,6 +116,30 @@ def make_evaluate(
         return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:])[:num], out)
 
     return evaluate
+
+
+def coordination_scores(env: Env, state: Any, env_params: Any, pi: Any, rows: Rows
+                        ) -> dict[str, jax.Array]:
+    """Per environment f32[B]: ``invalid_mass``, the probability that the policy ``pi`` (a
+    joint policy's, or per-agent ones' product) gives to the uncoordinated joint actions of
+    the B states ``state``, and ``tvd``, its total variation distance from the product of its
+    own marginals."""
+    a, m = env.num_agents, env.num_actions
+    coord = jax.vmap(env.coordination, in_axes=(0, None))(state, env_params)  # [B, m ** a]
+    if rows.joint:
+        probs = pi.flat.probs
+        marginals = pi.marginals()  # [B, A, m]
+    else:
+        marginals = pi.probs.reshape((-1, a, m))
+    product = marginals[:, 0]
+    for i in range(1, a):
+        product = (product[:, :, None] * marginals[:, i][:, None, :]).reshape(
+            product.shape[0], -1)
+    if not rows.joint:
+        probs = product
+    invalid = (probs * (coord < 0)).sum(-1)
+    tvd = 0.5 * jnp.abs(probs - product).sum(-1)
+    return {"invalid_mass": invalid, "tvd": tvd}
 
 
 def summarize(metrics: dict[str, Any]) -> dict[str, float]:

@@ -44,6 +44,7 @@ ENCODERS: dict[str, tuple[tuple[tuple[int, int, int], ...], bool, str] | None] =
 
 
 CORES = ("gru", "lstm", "none")
+COMMS = ("mean", "talk_reply")
 
 COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
@@ -84,6 +85,17 @@ class NetConfig:
             parameters (:class:`ActorCritic`).
         mixture_components: for a joint policy, the number of products of per-agent marginals
             it mixes (1: independent marginals).
+        comm: a joint policy's communication between its agents' states: ``"mean"`` (one
+            round: each agent's state with the mean of all agents') or ``"talk_reply"``
+            (cordial-sync's SYNC: two rounds, talk then reply, each agent saying a soft choice
+            among ``comm_symbols`` symbols whose ``comm_size``-d embeddings the others hear,
+            with a residual update of its state; the mixture weights are read from all
+            agents' replies).
+        comm_symbols, comm_size: the vocabulary size and symbol embedding width of
+            ``"talk_reply"``.
+        cell_embedding: > 0: the image is a grid of binary cell vectors (``[N, H, W, C]``),
+            each cell embedded as the mean of the embeddings (``C x cell_embedding``) of its
+            set channels before the convs (cordial-sync's grid agents); 0: the image as it is.
     """
 
     encoder: str
@@ -102,6 +114,10 @@ class NetConfig:
     encode_chunks: int = 1
     joint: bool = False
     mixture_components: int = 1
+    comm: str = "mean"
+    comm_symbols: int = 2
+    comm_size: int = 16
+    cell_embedding: int = 0
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -115,6 +131,10 @@ class NetConfig:
         if self.compute_dtype not in COMPUTE_DTYPES:
             raise ValueError(f"compute_dtype {self.compute_dtype!r}: choose from "
                              f"{sorted(COMPUTE_DTYPES)}")
+        if self.comm not in COMMS:
+            raise ValueError(f"unknown comm {self.comm!r}; choose from {COMMS}")
+        if self.cell_embedding < 0 or (self.cell_embedding and ENCODERS[self.encoder] is None):
+            raise ValueError("cell_embedding needs a conv encoder and must be >= 0")
         if self.mixture_components < 1:
             raise ValueError(f"mixture_components must be >= 1, got {self.mixture_components}")
         if self.encode_chunks < 1:
@@ -335,6 +355,19 @@ class MLPEncoder(nn.Module):
         return x.astype(jnp.float32)
 
 
+class CellEmbedding(nn.Module):
+    """Binary cell vectors ``[N, H, W, C]`` (any dtype, 0/1) -> f32[N, H, W, D]: each cell the
+    mean of the learned embeddings (``C x D``) of its set channels (zeros for an empty cell)."""
+
+    size: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        x = x.astype(jnp.float32)
+        table = self.param("embedding", nn.initializers.normal(1.0), (x.shape[-1], self.size))
+        return (x @ table) / jnp.maximum(x.sum(-1, keepdims=True), 1.0)
+
+
 def polar_embedding(goal: jax.Array) -> jax.Array:
     """(rho, phi) f32[N, 2] -> (rho, cos phi, sin phi) f32[N, 3]."""
     rho, phi = goal[..., 0:1], goal[..., 1:2]
@@ -449,6 +482,8 @@ class _Trunk(nn.Module):
                                     COMPUTE_DTYPES[cfg.compute_dtype])
         else:
             self.mlp = MLPEncoder(cfg.mlp_layers, COMPUTE_DTYPES[cfg.compute_dtype])
+        if cfg.cell_embedding:
+            self.cell_embed = CellEmbedding(cfg.cell_embedding)
         if cfg.core == "gru":
             self.gru = nn.GRUCell(cfg.hidden_size)
         elif cfg.core == "lstm":
@@ -458,7 +493,8 @@ class _Trunk(nn.Module):
         cfg = self.config
         parts = []
         if ENCODERS[cfg.encoder] is not None:
-            parts.append(self.conv(obs[cfg.image_key]))
+            image = obs[cfg.image_key]
+            parts.append(self.conv(self.cell_embed(image) if cfg.cell_embedding else image))
         for key in cfg.polar_keys:
             parts.append(polar_embedding(obs[key].astype(jnp.float32)))
         for key in cfg.vector_keys:
@@ -536,14 +572,40 @@ class ActorCritic(_Trunk):
         return self.recur(self.encode(obs), carry, start)
 
 
+class _Speaker(nn.Module):
+    """One round of cordial-sync's communication over states f32[B, A, H]: each agent says a
+    soft choice among ``symbols`` symbols (the softmax-weighted mean of their learned
+    ``size``-d embeddings), hears the mean of the other agents' messages and updates its state
+    by a residual MLP on (state, heard). Returns the new states (and the messages,
+    f32[B, A, size], with ``return_messages``)."""
+
+    symbols: int
+    size: int
+
+    @nn.compact
+    def __call__(self, h: jax.Array, return_messages: bool = False):
+        a = h.shape[1]
+        probs = jax.nn.softmax(nn.Dense(self.symbols)(h))  # [B, A, S]
+        table = self.param("symbols", nn.initializers.normal(1.0), (self.symbols, self.size))
+        said = probs @ table  # [B, A, D]
+        total = said.sum(axis=1, keepdims=True)
+        heard = (total - said) / max(a - 1, 1)
+        x = jnp.concatenate([h, heard], axis=-1)
+        update = nn.Dense(h.shape[-1])(nn.relu(nn.Dense(h.shape[-1])(x)))
+        h = h + update
+        return (h, said) if return_messages else h
+
+
 class JointActorCritic(_Trunk):
     """A policy over the joint actions of all ``A`` agents of an environment, one row per
     environment: the per-agent encoder and recurrent core (shared parameters, plus a one-hot
-    agent id), one round of communication (each agent's state with the mean of all agents'),
-    and an actor that is a mixture of ``K = mixture_components`` products of per-agent
-    marginals (cordial-sync's SYNC: one component is picked with shared randomness, then each
-    agent samples from its own marginal), with mixture weights from all agents' states. With
-    ``K = 1`` it is a product of independent marginals. The critic is per agent.
+    agent id), communication (``comm``: one round with the mean of all agents' states, or
+    cordial-sync's talk and reply rounds of :class:`_Speaker`), and an actor that is a mixture
+    of ``K = mixture_components`` products of per-agent marginals (cordial-sync's SYNC: one
+    component is picked with shared randomness, then each agent samples from its own
+    marginal), with mixture weights from all agents' states (from their replies with
+    ``"talk_reply"``). With ``K = 1`` it is a product of independent marginals. The critic is
+    per agent.
 
     ``__call__(obs, carry, start)``:
         obs: dict of ``[B, A, ...]``; carry: pytree of ``[B, A, ...]``
@@ -559,7 +621,12 @@ class JointActorCritic(_Trunk):
         cfg = self.config
         k = cfg.mixture_components
         width = cfg.hidden_size if cfg.core != "none" else None
-        self.comm = nn.Dense(width or 64)
+        if cfg.comm == "mean":
+            self.comm = nn.Dense(width or 64)
+        else:
+            self.talk = _Speaker(cfg.comm_symbols, cfg.comm_size)
+            self.reply = _Speaker(cfg.comm_symbols, cfg.comm_size)
+            self.mixture_mlp = MLPEncoder((64, 64))
         self.components = nn.Dense(
             k * cfg.num_actions, kernel_init=nn.initializers.orthogonal(0.01),
             bias_init=self._actor_bias(k),
@@ -586,10 +653,16 @@ class JointActorCritic(_Trunk):
         carry, h = self.core(rows(x), jax.tree.map(rows, carry), jnp.repeat(start, a))
         carry = jax.tree.map(lambda c: c.reshape((b, a) + c.shape[1:]), carry)
         h = h.reshape((b, a) + h.shape[1:])
-        heard = jnp.broadcast_to(h.mean(axis=1, keepdims=True), h.shape)
-        z = nn.relu(self.comm(jnp.concatenate([h, heard], axis=-1)))  # [B, A, H]
+        if self.config.comm == "mean":
+            heard = jnp.broadcast_to(h.mean(axis=1, keepdims=True), h.shape)
+            z = nn.relu(self.comm(jnp.concatenate([h, heard], axis=-1)))  # [B, A, H]
+            mixture_input = z.reshape(b, -1)
+        else:
+            z = self.talk(h)
+            z, replies = self.reply(z, return_messages=True)
+            mixture_input = self.mixture_mlp(replies.reshape(b, -1))
         comp = jax.nn.log_softmax(self.components(z).reshape(b, a, k, n))  # [B, A, K, n]
-        log_w = jax.nn.log_softmax(self.mixture(z.reshape(b, -1)))  # [B, K]
+        log_w = jax.nn.log_softmax(self.mixture(mixture_input))  # [B, K]
         # log p(x) = logsumexp_k [log w_k + sum_a log p_ak(x_a)] over the n ** A joint actions.
         joint = log_w.reshape((b, k) + (1,) * a)
         for i in range(a):

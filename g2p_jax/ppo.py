@@ -9,7 +9,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from g2p_jax.networks import Policy
+from g2p_jax.networks import Policy, flat_distribution
 from g2p_jax.rollout import Transition, unroll
 
 
@@ -25,6 +25,13 @@ class PPOConfig:
         gamma, gae_lambda: discount and GAE parameter.
         linear_decay: decay lr and clip linearly to 0 over the RL updates.
         normalize_advantage: standardise advantages per minibatch.
+        coordination_coef: weight of the CORDIAL coordination loss (cordial-sync; 0: off),
+            for a joint policy on an env with coordination types: ``-0.5 * (mean log p over
+            the valid individual pairs + mean log p over the valid joint actions)`` per step.
+        coordination_floor, coordination_anneal_steps: the loss's weight is annealed as
+            ``max(floor, 1 - env_steps / anneal_steps)`` (cordial-sync:
+            ``max(0.01, (5000 - episodes) / 5000)``; 0 anneal steps: the floor throughout);
+            while it is above the floor the entropy bonus is off, as in cordial-sync.
     """
 
     lr: float = 2.5e-4
@@ -39,6 +46,16 @@ class PPOConfig:
     gae_lambda: float = 0.95
     linear_decay: bool = True
     normalize_advantage: bool = True
+    coordination_coef: float = 0.0
+    coordination_floor: float = 0.01
+    coordination_anneal_steps: int = 0
+
+    def coordination_weight(self, env_steps: jax.Array) -> jax.Array:
+        """f32[]: the CORDIAL loss's weight after ``env_steps`` environment steps."""
+        if self.coordination_anneal_steps <= 0:
+            return jnp.asarray(self.coordination_floor, jnp.float32)
+        frac = env_steps.astype(jnp.float32) / self.coordination_anneal_steps
+        return jnp.maximum(self.coordination_floor, 1.0 - frac).astype(jnp.float32)
 
     @classmethod
     def a2c(cls, **overrides: Any) -> PPOConfig:
@@ -72,11 +89,26 @@ def gae(
     return adv, adv + value
 
 
-def ppo_loss_fn(network: Policy, cfg: PPOConfig, clip: jax.Array):
+def cordial_loss(log_probs: jax.Array, coord: jax.Array) -> jax.Array:
+    """cordial-sync's coordination loss f32[]: ``-0.5 * (mean log p over the joint actions of
+    type 0 + mean log p over those of type > 0)``, averaged over rows. log_probs: f32[..., M]
+    of a joint policy; coord: int[..., M] coordination types (-1 uncoordinated)."""
+
+    def mean_over(mask):
+        mask = mask.astype(jnp.float32)
+        return (log_probs * mask).sum(-1) / jnp.maximum(mask.sum(-1), 1.0)
+
+    return (-0.5 * (mean_over(coord == 0) + mean_over(coord > 0))).mean()
+
+
+def ppo_loss_fn(network: Policy, cfg: PPOConfig, clip: jax.Array,
+                coord_weight: jax.Array | float = 0.0):
     """The clipped PPO objective over a minibatch ``(carry0, (transitions, adv, returns))``:
     ``adv`` and ``returns`` have the shape of the values (f32[T, n], or f32[T, n, A] for a
     joint policy), the policy terms go through the distribution's ``log_prob`` and
-    ``entropy``."""
+    ``entropy``. With coordination types in the transitions and ``cfg.coordination_coef``
+    the CORDIAL loss is added at ``coord_weight``, the entropy bonus only once that weight is
+    down to its floor."""
 
     def loss_fn(params, minibatch):
         carry0, (tr, adv, returns) = minibatch
@@ -95,8 +127,17 @@ def ppo_loss_fn(network: Policy, cfg: PPOConfig, clip: jax.Array):
             jnp.square(value - returns), jnp.square(value_clipped - returns)
         ).mean()
         entropy = pi.entropy().mean()
-        loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
-        aux = {
+        entropy_coef = cfg.entropy_coef
+        extra = {}
+        if cfg.coordination_coef and tr.coord is not None:
+            coordination = cordial_loss(flat_distribution(pi).logits, tr.coord)
+            entropy_coef = jnp.where(coord_weight > cfg.coordination_floor, 0.0, entropy_coef)
+            policy_loss_all = policy_loss + cfg.coordination_coef * coord_weight * coordination
+            extra = {"cordial_loss": coordination}
+        else:
+            policy_loss_all = policy_loss
+        loss = policy_loss_all + cfg.value_coef * value_loss - entropy_coef * entropy
+        aux = {**extra,
             "policy_loss": policy_loss,
             "value_loss": value_loss,
             "entropy": entropy,

@@ -50,7 +50,8 @@ class Transition(NamedTuple):
     is per agent; done: the episode ended with this action); target: f32[T, R, M] the
     teacher's action probabilities (M actions, or the ``n ** A`` joint actions; zeros when no
     teacher); ep_done: bool[T, B]; ep_metrics: dict of f32[T, B] episode metrics (valid where
-    ep_done).
+    ep_done); coord: None, or int8[T, R, n ** A] the env's coordination type of every joint
+    action at each step (:meth:`g2p_envs.core.Env.coordination`; joint policies only).
     """
 
     obs: dict[str, jax.Array]
@@ -63,6 +64,7 @@ class Transition(NamedTuple):
     target: jax.Array
     ep_done: jax.Array
     ep_metrics: dict[str, jax.Array]
+    coord: jax.Array | None = None
 
 
 class Rows(NamedTuple):
@@ -200,6 +202,7 @@ def rollout(
     teacher_params: Any = None,
     teacher_prob: jax.Array | float = 0.0,
     rows: Rows | None = None,
+    coordination: bool = False,
 ) -> tuple[RunnerState, Transition]:
     """Collect ``length`` steps from B vmapped envs.
 
@@ -209,8 +212,13 @@ def rollout(
     probability ``teacher_prob`` (per row and step: a joint teacher's whole joint action),
     else the learner's: 1 is teacher forcing, 0 student forcing, anything between DAgger. With
     no teacher the learner acts alone (``log_prob``/``value`` then describe on-policy PPO data).
+    ``coordination``: record the env's coordination types of every joint action
+    (``Transition.coord``; a joint policy on an env with ``has_coordination``).
     """
     rows = rows or Rows(env.num_agents)
+    if coordination and not (rows.joint and env.has_coordination):
+        raise ValueError("coordination types are recorded for a joint policy on an env that "
+                         "declares them (has_coordination)")
     if teacher is not None and teacher.joint != rows.joint:
         raise ValueError("a joint teacher teaches a joint student, a per-agent one a per-agent "
                          f"student; got teacher joint={teacher.joint}, student joint={rows.joint}")
@@ -244,6 +252,10 @@ def rollout(
                 use_teacher = use_teacher[:, None]
             action = jnp.where(use_teacher, teacher_action, action)
         log_prob = pi.log_prob(action)
+        coord = None
+        if coordination:
+            coord = jax.vmap(env.coordination, in_axes=(0, None))(
+                runner.env_state, env_params).astype(jnp.int8)
         env_state, ts = step(
             jax.random.split(key_step, num_envs),
             runner.env_state,
@@ -261,6 +273,7 @@ def rollout(
             target=target,
             ep_done=ts.done,
             ep_metrics=ts.metrics,
+            coord=coord,
         )
         runner = RunnerState(env_state, ts.done, carry, teacher_carry)
         return runner, transition

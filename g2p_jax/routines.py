@@ -294,6 +294,7 @@ class Trainer:
             runner, tr = rollout(
                 self.env, env_params, cfg.view, self.apply, state.params, runner0,
                 key_rollout, cfg.rollout_len, rows=self.rows,
+                coordination=self.uses_coordination,
             )
             last_obs = self.observe(runner.env_state, env_params)
             last_start = self.rows.start(runner.start)
@@ -310,13 +311,25 @@ class Trainer:
             batch = (runner0.carry, tr._replace(ep_done=None, ep_metrics=None))
         info = {"lr": lr, "clip": clip, "teacher_prob": p, **episode_summary(tr),
                 "reward_mean": tr.reward.mean()}
+        if kind == "rl" and self.uses_coordination:
+            info["coord_weight"] = cfg.ppo.coordination_weight(
+                (state.update - phase_start) * cfg.steps_per_update)
         return runner, batch, info
 
-    def loss_fn(self, kind: str, clip: jax.Array | float = 0.0):
+    @property
+    def uses_coordination(self) -> bool:
+        """The RL loss includes CORDIAL's coordination term (a joint learner, an env with
+        coordination types, ``ppo.coordination_coef`` > 0)."""
+        return bool(self.config.ppo.coordination_coef and self.rows.joint
+                    and self.env.has_coordination)
+
+    def loss_fn(self, kind: str, clip: jax.Array | float = 0.0,
+                coord_weight: jax.Array | float = 0.0):
         """``loss(params, minibatch) -> (loss, aux)`` of a phase kind: the PPO objective with
-        ratio clip ``clip`` ("rl") or the GridToPix loss ("il")."""
+        ratio clip ``clip`` (and the CORDIAL term at ``coord_weight``) ("rl") or the
+        GridToPix loss ("il")."""
         if kind == "rl":
-            return ppo_loss_fn(self.network, self.config.ppo, clip)
+            return ppo_loss_fn(self.network, self.config.ppo, clip, coord_weight)
         return distill_loss_fn(self.network)
 
     def learn(self, kind: str, state: TrainState, batch: Any, info: dict
@@ -328,7 +341,8 @@ class Trainer:
         epochs, minibatches = self.sgd_shape(kind)
         opt_state = set_learning_rate(state.opt_state, info["lr"])
         return sgd_epochs(
-            self.loss_fn(kind, info["clip"]), self.txs[kind], state.params, opt_state, batch,
+            self.loss_fn(kind, info["clip"], info.get("coord_weight", 0.0)), self.txs[kind],
+            state.params, opt_state, batch,
             key_sgd, epochs, minibatches, cfg.shuffle_groups,
         )
 

@@ -1,0 +1,159 @@
+"""Furniture moving (cordial-sync's FurnMove), declared: the worlds of :mod:`g2p_envs.furnmove`,
+SYNC policies (a mixture of 13 products of marginals, talk-and-reply communication, LSTM) for
+the grid expert, GridToPix, GridToPix->DirectPix and DirectPix, a grid expert with independent
+marginals beside them, synchronous A2C with the CORDIAL loss, and the paper's tables 1 and 2
+with the appendix's metrics (episode length, invalid probability mass, final distance)."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+from g2p_envs.furnmove import NUM_ACTIONS, PRESETS, REWARD_STRUCTURES, FurnMove, FurnMoveConfig
+from g2p_jax.distill import ILConfig
+from g2p_jax.networks import NetConfig
+from g2p_jax.ppo import PPOConfig
+from g2p_jax.routines import TrainConfig
+from g2p_jax.tasks import Metric, PaperNumbers, RoutineSpec, TaskSpec
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainPreset:
+    """Learning-side sizes of a preset (the world is :data:`g2p_envs.furnmove.PRESETS`' of the
+    same name)."""
+
+    steps: int  # budget of the pixel routines (joint env steps)
+    expert_steps: int
+    num_envs: int
+    hidden_size: int
+    feature_size: int
+    grid_conv_widths: tuple[int, ...]  # the grid CNN's four convs
+    pixel_conv_widths: tuple[int, ...] | None  # None: the Nature-k4 CNN's 32-64-64
+    rollout_len: int = 50  # cordial-sync's
+    lr: float = 1e-4  # cordial-sync's Adam lr
+    il_lr: float = 1e-4
+    il_epochs: int = 1
+    il_minibatches: int = 1
+    # CORDIAL's weight anneals over cordial-sync's 5000 episodes, counted here in joint steps
+    # (the episodes of an untrained policy run to the 250-step limit).
+    coordination_anneal_steps: int = 5000 * 250
+    eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
+
+
+TRAIN_PRESETS = {
+    # The paper's sizes: LSTM 512, grid CNN 32-64-128-256; 500k episodes of the visual agents
+    # are about 125M joint steps at the 250-step limit.
+    "paper": TrainPreset(steps=125_000_000, expert_steps=125_000_000, num_envs=256,
+                         hidden_size=512, feature_size=512, grid_conv_widths=(32, 64, 128, 256),
+                         pixel_conv_widths=None),
+    # Sized for 2 CPU cores: narrower nets, three evaluations.
+    "cpu": TrainPreset(steps=2_000_000, expert_steps=4_000_000, num_envs=32, hidden_size=128,
+                       feature_size=128, grid_conv_widths=(16, 32, 32, 64),
+                       pixel_conv_widths=(16, 32, 32), lr=5e-4, il_lr=1e-3,
+                       coordination_anneal_steps=1_000_000, eval_fracs=(0.1, 0.5, 1.0)),
+    # Seconds-long runs for smoke tests.
+    "test": TrainPreset(steps=2 * 4 * 10 * 20, expert_steps=2 * 4 * 10 * 20, num_envs=4,
+                        hidden_size=16, feature_size=16, grid_conv_widths=(8, 8, 8, 8),
+                        pixel_conv_widths=(8, 8, 8), rollout_len=10,
+                        coordination_anneal_steps=400, eval_fracs=(0.1, 1.0)),
+}
+
+ROUTINES = {
+    "expert": RoutineSpec("expert", "grid"),
+    # cordial-sync's marginal baseline: the same model with one mixture component.
+    "marginal_expert": RoutineSpec("expert", "grid", colour="tab:gray"),
+    "gridtopix": RoutineSpec("gridtopix", "pixels"),
+    "gridtopix_then_directpix": RoutineSpec("gridtopix_then_directpix", "pixels"),
+    "directpix": RoutineSpec("directpix", "pixels"),
+}
+
+
+def net_config(view: str, preset: TrainPreset, mixture_components: int = NUM_ACTIONS
+               ) -> NetConfig:
+    """SYNC: per agent, the grid CNN on embedded cells (or a Nature-k4 CNN on pixels), an LSTM,
+    talk-and-reply communication and a mixture of ``mixture_components`` products of
+    marginals (cordial-sync's 13), with a per-agent critic."""
+    common = dict(num_actions=NUM_ACTIONS, hidden_size=preset.hidden_size,
+                  feature_size=preset.feature_size, core="lstm", joint=True,
+                  mixture_components=mixture_components, comm="talk_reply")
+    if view == "grid":
+        return NetConfig(encoder="grid_cnn", image_key="cells", cell_embedding=8,
+                         conv_widths=preset.grid_conv_widths, **common)
+    return NetConfig(encoder="nature_cnn_k4", image_key="rgb",
+                     conv_widths=preset.pixel_conv_widths, **common)
+
+
+def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int) -> TrainConfig:
+    """The config of the task's routine ``routine`` (a key of :data:`ROUTINES`) on ``preset``;
+    ``steps`` (None: the preset's budget) overrides the budget."""
+    spec = ROUTINES[routine]
+    expert = spec.routine == "expert"
+    k = 1 if routine == "marginal_expert" else NUM_ACTIONS
+    return TrainConfig(
+        routine=spec.routine, teacher=spec.teacher,
+        total_steps=steps or (preset.expert_steps if expert else preset.steps),
+        view=spec.view, net=net_config(spec.view, preset, k),
+        num_envs=preset.num_envs, rollout_len=preset.rollout_len,
+        # cordial-sync's A3C as synchronous A2C: one pass, GAE lambda 1, entropy 0.01, raw
+        # advantages, and the CORDIAL loss.
+        ppo=PPOConfig.a2c(lr=preset.lr, gamma=0.99, gae_lambda=1.0, entropy_coef=0.01,
+                          normalize_advantage=False, max_grad_norm=1.0, coordination_coef=1.0,
+                          coordination_anneal_steps=preset.coordination_anneal_steps),
+        il=ILConfig(decay="linear", lr=preset.il_lr, num_epochs=preset.il_epochs,
+                    num_minibatches=preset.il_minibatches),
+        eval_fracs=preset.eval_fracs, seed=seed,
+    )
+
+
+def make_env(world: FurnMoveConfig, options: Mapping[str, Any]) -> FurnMove:
+    return FurnMove(world)
+
+
+# The paper's tables 1 and 2 (MD-SPL and success in %, @10% / @100%; the expert's one number).
+PAPER = PaperNumbers(by="reward", values={
+    ("terminal", "directpix"): {"md_spl": (0.0, 0.0), "success": (0.8, 0.8)},
+    ("terminal", "gridtopix"): {"md_spl": (1.6, 4.0), "success": (16.4, 24.6)},
+    ("terminal", "gridtopix_then_directpix"): {"md_spl": (2.7, 3.1), "success": (19.8, 14.5)},
+    ("terminal", "expert"): {"md_spl": (19.2,), "success": (56.0,)},
+    ("shaped", "directpix"): {"md_spl": (2.8, 11.2), "success": (22.5, 58.4)},
+    ("shaped", "gridtopix"): {"md_spl": (8.4, 9.7), "success": (57.7, 62.0)},
+    ("shaped", "gridtopix_then_directpix"): {"md_spl": (7.1, 15.3), "success": (55.3, 68.6)},
+    ("shaped", "expert"): {"md_spl": (22.2,), "success": (76.3,)},
+})
+
+SPEC = TaskSpec(
+    name="furnmove",
+    description="FurnMove (two agents carry a TV onto a dresser): the SYNC grid expert, a "
+    "marginal grid expert, GridToPix, GridToPix->DirectPix and DirectPix, evaluated on the "
+    "fixed val episodes.",
+    make_env=make_env,
+    world_presets=PRESETS,
+    learner_presets=TRAIN_PRESETS,
+    net_config=net_config,
+    train_config=train_config,
+    reward_structures=REWARD_STRUCTURES,
+    routines=ROUTINES,
+    metrics=(
+        Metric("md_spl", "md_spl", label="MD-SPL", scale=100.0, ylim=(-0.02, 1.02)),
+        Metric("success", "success", label="Success", scale=100.0, ylim=(-0.02, 1.02)),
+        # The appendix's tables A.3/A.4.
+        Metric("ep_length", "ep_length", label="Ep length", higher_is_better=False, fmt=".0f",
+               at=("@100%",), plot=False),
+        Metric("invalid_mass", "invalid_mass", label="Invalid mass", higher_is_better=False,
+               fmt=".3f", at=("@100%",)),
+        Metric("final_distance", "final_distance", label="Final dist (m)",
+               higher_is_better=False, fmt=".2f", at=("@100%",), plot=False),
+        Metric("tvd", "tvd", label="TVD", fmt=".3f", at=("@100%",), plot=False),
+    ),
+    title="FurnMove {preset}, {reward} reward",
+    caption="FurnMove, {preset} preset, {reward} reward, {device}; ours on our procedural val "
+    "rooms, the paper's on AI2-THOR's val living rooms (x100).",
+    default_preset="cpu",
+    default_reward="terminal",
+    groups={"main": ("expert", "gridtopix", "directpix"),
+            "experts": ("expert", "marginal_expert")},
+    teacher_routine="expert",
+    paper=PAPER,
+    eval_split="val",
+)

@@ -77,9 +77,9 @@ FAILED_COORDINATION_PENALTY = -0.1
 # pick-up height (1 m).
 MATERIALS = {
     "wall": ((200, 190, 170), 0.0, 2.5),
-    "furniture": ((120, 80, 50), 0.0, 0.8),
-    "dresser": ((230, 150, 40), 0.0, 0.6),
-    "tv": ((30, 30, 40), 0.8, 1.2),
+    "furniture": ((110, 70, 40), 0.0, 0.8),
+    "dresser": ((240, 170, 30), 0.0, 0.6),
+    "tv": ((20, 40, 120), 0.8, 1.2),
     "agent": ((210, 40, 40), 0.0, 1.6),
 }
 MATERIAL_ID = {name: i + 1 for i, name in enumerate(MATERIALS)}
@@ -318,7 +318,7 @@ class FurnMove(Env):
         solo_agents = agents.at[actor].set(jnp.where(individual_ok, moved_me, me))
 
         # A valid object action (types 1-9).
-        direction = jnp.asarray(DIRECTIONS)[(m - 1) % 4]
+        direction = jnp.asarray(DIRECTIONS)[jnp.where(m <= 4, m - 1, m - 6) % 4]
         is_with = (m >= 1) & (m <= 4)
         is_turn = m == ROTATE_TV_TYPE
         new_tv = jnp.where(is_turn, tv.at[2].set((tv[2] + 1) % 4),

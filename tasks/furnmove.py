@@ -47,11 +47,14 @@ TRAIN_PRESETS = {
     "paper": TrainPreset(steps=125_000_000, expert_steps=125_000_000, num_envs=256,
                          hidden_size=512, feature_size=512, grid_conv_widths=(32, 64, 128, 256),
                          pixel_conv_widths=None),
-    # Sized for 2 CPU cores: narrower nets, three evaluations.
-    "cpu": TrainPreset(steps=2_000_000, expert_steps=4_000_000, num_envs=32, hidden_size=128,
+    # Sized for 2 CPU cores: narrower nets, a higher lr, three evaluations; the grid expert
+    # trains at about 4k joint steps/s there, the pixel routines are bound by rendering
+    # (about 8k states/s at 32x32). Imitation takes 4 epochs of 4 minibatches per rollout.
+    "cpu": TrainPreset(steps=1_000_000, expert_steps=4_000_000, num_envs=32, hidden_size=128,
                        feature_size=128, grid_conv_widths=(16, 32, 32, 64),
-                       pixel_conv_widths=(16, 32, 32), lr=5e-4, il_lr=1e-3,
-                       coordination_anneal_steps=1_000_000, eval_fracs=(0.1, 0.5, 1.0)),
+                       pixel_conv_widths=(16, 32, 32), lr=5e-4, il_lr=1e-3, il_epochs=4,
+                       il_minibatches=4, coordination_anneal_steps=1_000_000,
+                       eval_fracs=(0.1, 0.5, 1.0)),
     # Seconds-long runs for smoke tests.
     "test": TrainPreset(steps=2 * 4 * 10 * 20, expert_steps=2 * 4 * 10 * 20, num_envs=4,
                         hidden_size=16, feature_size=16, grid_conv_widths=(8, 8, 8, 8),

@@ -414,15 +414,16 @@ class FurnMove(Env):
         base = jnp.where(furniture, MATERIAL_ID["furniture"],
                          jnp.where(free, 0, MATERIAL_ID["wall"]))
         base = jnp.where(self.in_dresser(xy, state.dresser), MATERIAL_ID["dresser"], base)
-        tv_layer = jnp.where(self.in_tv(xy, state.tv), MATERIAL_ID["tv"], 0).astype(jnp.int32)
+        # One layer, the TV drawn instead of the dresser where it is held over it (only near
+        # the end of an episode): two layers cost twice the crossings.
+        base = jnp.where(self.in_tv(xy, state.tv), MATERIAL_ID["tv"], base)
         cell = self.cfg.cell_m
         shape = (self.grid, self.grid)
 
         def one(i):
             me, other = state.agents[i], state.agents[1 - i]
             layer = base.at[other[0], other[1]].set(MATERIAL_ID["agent"]).astype(jnp.int32)
-            lookups = (raycast.grid_lookup(layer, jnp.zeros_like(layer)),
-                       raycast.grid_lookup(tv_layer, jnp.zeros_like(tv_layer)))
+            lookups = (raycast.grid_lookup(layer, jnp.zeros_like(layer)),)
             pos = (me[:2].astype(jnp.float32) + 0.5) * cell
             # Rotation 0 faces +y (heading pi/2); each clockwise turn is -pi/2.
             heading = jnp.pi / 2 - me[2].astype(jnp.float32) * (jnp.pi / 2)

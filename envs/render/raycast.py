@@ -304,6 +304,7 @@ def render_blocks(
     palette: Palette,
     heights: jax.Array,
     camera: Camera,
+    max_blocks: int | None = None,
 ) -> jax.Array:
     """First-person RGB image uint8[H, W, 3] of coloured blocks of their own heights.
 
@@ -324,6 +325,8 @@ def render_blocks(
         pos: f32[2] camera position (m); heading: f32[] radians (0 = +x, counter-clockwise).
         palette: colours, ``solid`` uint8[M, R, 3]; heights: f32[M, 2] (bottom, top) in metres.
         camera: static :class:`Camera`.
+        max_blocks: per column, only the nearest this many block crossings are drawn (None:
+            all); pixels whose ray meets none of them show floor or ceiling.
     """
     dirs = ray_directions(heading, camera)
     ts, mats, faces, alongs = [], [], [], []
@@ -341,19 +344,26 @@ def render_blocks(
     material = jnp.concatenate(mats, axis=1)
     face = jnp.concatenate(faces, axis=1)
     along = jnp.concatenate(alongs, axis=1)
-
     height, focal = camera.height, camera.focal
     cam_h = camera.camera_height_m
+    # Only the nearest ``max_blocks`` crossings can show: nothing behind a block that spans
+    # the whole view (from the floor to above the ceiling) is visible, and in a room few
+    # blocks stand in front of the walls. Pixels past them fall back to floor or ceiling.
+    if max_blocks is not None and max_blocks < t.shape[1]:
+        _, keep = jax.lax.top_k(-t, max_blocks)  # [W, K], nearest first
+        t, material, face, along = (jnp.take_along_axis(x, keep, axis=1)
+                                    for x in (t, material, face, along))
+
     v = (height / 2 - jnp.arange(height, dtype=jnp.float32) - 0.5) / focal  # [H]
-    z = cam_h + v[:, None, None] * jnp.where(jnp.isfinite(t), t, 0.0)[None]  # [H, W, N]
-    lo, hi = heights[material, 0], heights[material, 1]  # [W, N]
+    z = cam_h + v[:, None, None] * jnp.where(jnp.isfinite(t), t, 0.0)[None]  # [H, W, K]
+    lo, hi = heights[material, 0], heights[material, 1]  # [W, K]
     covered = jnp.isfinite(t)[None] & (z >= lo[None]) & (z <= hi[None])
     depth_all = jnp.where(covered, t[None], jnp.inf)
     nearest = jnp.argmin(depth_all, axis=-1)  # [H, W]
-    depth = jnp.take_along_axis(depth_all, nearest[..., None], axis=-1)[..., 0]
+    depth = jnp.min(depth_all, axis=-1)
     hit = jnp.isfinite(depth)
-    pick = lambda x: jnp.take_along_axis(  # noqa: E731
-        jnp.broadcast_to(x[None], depth_all.shape), nearest[..., None], axis=-1)[..., 0]
+    cols = jnp.arange(t.shape[0])[None, :]
+    pick = lambda x: x[cols, nearest]  # noqa: E731  [W, K] -> [H, W]
     fog = lambda d: 1.0 / (1.0 + d / camera.fog_m)  # noqa: E731
     base = palette.solid[pick(material), 0].astype(jnp.float32)  # [H, W, 3]
     shade_ = jnp.where(pick(face) == 0, 1.0, 0.75)

@@ -11,7 +11,8 @@ product of independent marginals must give up one for the other (its valid mass 
 Views of one state: ``grid`` = ``{"vec": f32[2, K + 1]}`` (the shift one-hot on the first step,
 and a first-step flag); ``pixels`` = ``{"img": uint8[2, 8, 8, 1]}`` (a bright cell at row
 ``c`` of column 1 on the first step, a corner marker per agent). Metric ``success``: the
-fraction of valid joint actions in the episode.
+fraction of valid joint actions in the episode. Its coordination types (``coordination``)
+mark the valid pairs as joint actions (1) and the rest as uncoordinated (-1).
 """
 
 from __future__ import annotations
@@ -69,6 +70,12 @@ class Coordination(Env):
     def valid(self, state: CoordState, action: jax.Array) -> jax.Array:
         """bool[]: whether the joint action int32[2] is one of the K rewarded pairs."""
         return action[1] == (action[0] + state.shift) % self.num_actions
+
+    def coordination(self, state, params):
+        """int32[K * K]: 1 for the K valid pairs, -1 for the others (no individual pairs)."""
+        a = jnp.arange(self.num_actions)
+        ok = a[None, :] == (a[:, None] + state.shift) % self.num_actions
+        return jnp.where(ok, 1, -1).reshape(-1).astype(jnp.int32)
 
     def oracle_action(self, state, params):
         """int32[2]: one valid pair, ``(0, c)`` (a deterministic expert)."""

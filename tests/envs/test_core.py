@@ -37,6 +37,21 @@ def test_reward_structures_follow_the_papers_equations():
     np.testing.assert_allclose(shaped(_ts(0.0, -0.25, -0.01, 0.5)), [-0.26], rtol=1e-6)
 
 
+def test_a_structure_drops_named_goal_independent_terms():
+    parts = RewardParts(jnp.array([0.0]), jnp.array([0.0]), jnp.array([-0.03]),
+                        {"failed_action": jnp.array([-0.02])})
+    ts = TimeStep(parts, jnp.asarray(False), jnp.asarray(False), jnp.asarray(0.0), {},
+                  jnp.zeros(1))
+    keep = RewardStructure(1.0, 0.0, 0.0, 1.0)
+    drop = RewardStructure(1.0, 0.0, 0.0, 1.0, drop=("failed_action",), name="no_failed")
+    np.testing.assert_allclose(keep(ts), [-0.03], rtol=1e-6)
+    np.testing.assert_allclose(drop(ts), [-0.01], rtol=1e-6)
+    with pytest.raises(ValueError, match="drops \\['nothing'\\], which the task does not"):
+        RewardStructure(drop=("nothing",))(ts)
+    with pytest.raises(ValueError, match="its terms: \\[\\]"):
+        drop(_ts(0.0, 0.0, -0.01, 0.0))
+
+
 def test_autoreset_exposes_final_metrics_and_final_observation():
     env = Toy(num_actions=4, length=3)
     wrapped = wrap_for_training(env, RewardStructure(1.0, name="terminal"))

@@ -141,3 +141,62 @@ def test_jit_matches_eager_and_traces_once():
                 )
             # Equal up to a rounding flip of one colour level.
             assert np.abs(eager.astype(int) - jitted.astype(int)).max() <= 1
+
+
+def _blocks_world(n=40):
+    """Outer walls (material 1, full height); a low block (2) 1 m ahead of the camera at
+    (2.05, 2.05) looking +x, and a raised block (3) in a second layer over the same cells."""
+    low = np.zeros((n, n), np.int32)
+    low[0, :] = low[-1, :] = low[:, 0] = low[:, -1] = 1
+    low[30:32, 18:23] = 2
+    raised = np.zeros((n, n), np.int32)
+    raised[30:32, 18:23] = 3
+    return jnp.asarray(low), jnp.asarray(raised)
+
+
+def _block_palette():
+    solid = np.zeros((4, 1, 3), np.uint8)
+    solid[1, 0], solid[2, 0], solid[3, 0] = RED, GREY, (200, 200, 0)
+    return raycast.Palette(solid=jnp.asarray(solid), floor=jnp.asarray(np.array([BLUE, BLUE],
+                           np.uint8)), ceiling=jnp.asarray(np.array(GREEN, np.uint8)),
+                           stripe_m=jnp.asarray(1e3, jnp.float32),
+                           tile_m=jnp.asarray(0.5, jnp.float32))
+
+
+def _hue(img, colour):
+    c = np.asarray(colour, float)
+    flat = img.astype(float)
+    cos = flat @ c / (np.linalg.norm(flat, axis=-1) * np.linalg.norm(c) + 1e-9)
+    return cos > 0.999
+
+
+@pytest.mark.parametrize("max_blocks", [None, 40])
+def test_blocks_of_their_own_heights(max_blocks):
+    low, raised = _blocks_world()
+    heights = jnp.array([[0, 0], [0.0, 2.5], [0.0, 0.6], [1.0, 1.4]], jnp.float32)
+    camera = raycast.Camera(width=32, height=32, camera_height_m=1.25, wall_height_m=2.5)
+    pos, heading = jnp.array([2.05, 2.05]), jnp.asarray(0.0)
+    one = raycast.render_blocks((raycast.grid_lookup(low, low),), (40, 40), CELL, pos, heading,
+                                _block_palette(), heights, camera, max_blocks=max_blocks)
+    img = np.asarray(one)
+    col = img[:, 16]  # the middle column looks straight at the blocks' cells x 3.0..3.2 m
+    focal = camera.focal
+    rows = np.arange(32)
+    v = (16 - rows - 0.5) / focal
+    z_front = 1.25 + v * (3.0 - 2.05)  # height seen at the block's front face
+    block_rows = (z_front >= 0) & (z_front <= 0.6)
+    # Rows seeing the front face below 0.6 m show the block; the rows just above it see over
+    # it: its top (its far cell's crossing) or the wall behind; the ceiling above the wall.
+    assert _hue(col[block_rows], GREY).all()
+    above = rows[(z_front > 0.7) & (1.25 + v * (3.9 - 2.05) <= 2.5)]
+    assert _hue(col[above], RED).all() and not _hue(col[above], GREY).any()
+    # A second layer: a raised block over the same cells (1.0-1.4 m) shows above the low one,
+    # with the wall visible between them and the floor never.
+    two = raycast.render_blocks(
+        (raycast.grid_lookup(low, low), raycast.grid_lookup(raised, raised)), (40, 40), CELL,
+        pos, heading, _block_palette(), heights, camera, max_blocks=max_blocks)
+    col2 = np.asarray(two)[:, 16]
+    assert _hue(col2[(z_front >= 1.0) & (z_front <= 1.4)], (200, 200, 0)).all()
+    assert _hue(col2[block_rows], GREY).all()
+    gap = rows[(z_front > 0.75) & (z_front < 0.95)]
+    assert len(gap) and not _hue(col2[gap], (200, 200, 0)).any()

@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 from bench_report import brief, markdown  # beside this script
 
-from g2p_envs.core import wrap_for_training
+from g2p_envs.core import Env, RewardStructure, wrap_for_training
 from g2p_envs.pointnav import PointNav
 from g2p_jax.experiment import device_name
 from g2p_jax.networks import CONV_IMPLS, init_params, make_policy
@@ -128,10 +128,11 @@ def time_call(fn: Callable, args: tuple, repeats: int) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------
-def bench_env(task: PointNav, view: str, batch: int, steps: int, repeats: int) -> dict:
+def bench_env(task: Env, view: str, batch: int, steps: int, repeats: int,
+              structure: RewardStructure = REWARD) -> dict:
     """Frames/s of ``batch`` auto-resetting envs doing step + ``view`` for ``steps`` steps with
     uniformly random actions, all inside one jitted ``lax.scan``."""
-    env = wrap_for_training(task, REWARD)
+    env = wrap_for_training(task, structure)
     params = task.default_params
     step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
     look = jax.vmap(env.view, in_axes=(None, 0, None))
@@ -476,7 +477,13 @@ def guarded(fn: Callable, *args) -> dict:
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sections", nargs="+", default=["env", "train", "mpe"],
-                   choices=["env", "train", "mpe", "profile", "cost"])
+                   choices=["env", "train", "mpe", "profile", "cost", "tasks"])
+    p.add_argument("--tasks", nargs="+", default=["furnmove"],
+                   choices=sorted(set(TASKS) - {"pointnav"}),
+                   help="tasks section: the registered tasks whose env is timed per view "
+                   "(PointNav is the env section's)")
+    p.add_argument("--task-preset", default="cpu",
+                   help="tasks section: the world preset of each task")
     p.add_argument("--world", default=None, choices=sorted(POINTNAV.world_presets),
                    help="PointNav world preset (default: paper, or test with --quick)")
     p.add_argument("--train-preset", default=None, choices=sorted(POINTNAV.learner_presets),
@@ -646,8 +653,28 @@ def main(argv: list[str] | None = None) -> dict:
                           flush=True)
                     save()
 
+    def tasks_section():
+        for name in args.tasks:
+            spec = TASKS[name]
+            if args.task_preset not in spec.world_presets:
+                raise SystemExit(f"--task-preset {args.task_preset!r}: {name} has presets "
+                                 f"{sorted(spec.world_presets)}")
+            env = spec.build_env(spec.settings(args.task_preset, spec.default_reward))
+            structure = spec.reward_structures[spec.default_reward]
+            for view, batch in itertools.product(env.view_names, args.batch_sizes):
+                row = {"task": name, "view": view, "batch": batch, "steps": args.env_steps,
+                       "preset": args.task_preset}
+                if view == "pixels":
+                    row["image_size"] = getattr(env.cfg, "image_size", None)
+                row.update(guarded(bench_env, env, view, batch, args.env_steps, args.repeats,
+                                   structure))
+                report["env"].append(row)
+                print(f"env {name} {view:6s} batch {batch:6d}: {brief(row)}", file=sys.stderr,
+                      flush=True)
+                save()
+
     sections = {"env": env_section, "train": train_section, "mpe": mpe_section,
-                "profile": profile_section, "cost": cost_section}
+                "profile": profile_section, "cost": cost_section, "tasks": tasks_section}
     for section in args.sections:  # in the order given
         sections[section]()
     save()

@@ -49,16 +49,18 @@ def _share(r: dict, key: str) -> str:
 
 
 def env_lines(rows: list[dict]) -> list[str]:
+    # Rows of the "tasks" section name their task; PointNav's rows name none.
+    task = any("task" in r for r in rows)
     lines = ["## Environment (step + view, random actions)", "",
-             "| view | image | batch | frames/s | compile s | compiled MiB |",
-             "|---|---|---|---|---|---|"]
+             ("| task " if task else "") + "| view | image | batch | frames/s | compile s | "
+             "compiled MiB |", ("|---" if task else "") + "|---|---|---|---|---|---|"]
     for r in rows:
+        head = (f"| {r.get('task', 'pointnav')} " if task else "") + \
+            f"| {r['view']} | {r.get('image_size', '-')} | {r['batch']:,} | "
         if "error" in r:
-            lines.append(f"| {r['view']} | {r.get('image_size', '-')} | {r['batch']:,} | "
-                         f"failed: {r['error'][:80]} | | |")
+            lines.append(head + f"failed: {r['error'][:80]} | | |")
             continue
-        lines.append(f"| {r['view']} | {r.get('image_size', '-')} | {r['batch']:,} | "
-                     f"{r['frames_per_s']:,.0f} | {r['compile_s']:.1f} | "
+        lines.append(head + f"{r['frames_per_s']:,.0f} | {r['compile_s']:.1f} | "
                      f"{mb(r['compiled_bytes'])} |")
     return lines + [""]
 

@@ -100,6 +100,38 @@ def device_name() -> str:
     return f"{dev.platform} {dev.device_kind}"
 
 
+def check_teacher(spec: TaskSpec, settings: Mapping[str, Any], path: str) -> None:
+    """Exits with one line naming the mismatch when the policy saved under ``path`` cannot
+    teach ``spec``'s routines in ``settings``' world: another task, another view than the
+    teacher routine's, another world preset, or another action space or policy kind (joint
+    or per agent). Runs that predate a recorded field are not checked on it."""
+    try:
+        policy = load_policy(path)
+    except Exception as err:  # noqa: BLE001 - any unreadable checkpoint is the same answer
+        raise SystemExit(f"--teacher {path}: not a loadable policy ({type(err).__name__}: "
+                         f"{str(err).splitlines()[0] if str(err) else ''})") from None
+    info = policy.config
+    want = spec.config(settings["preset"], spec.teacher_routine)
+    problems = []
+    if info.get("task", spec.name) != spec.name:
+        problems.append(f"it was trained on task {info['task']!r}, not {spec.name!r}")
+    if policy.view != want.view:
+        problems.append(f"it reads the {policy.view!r} view; {spec.name}'s teachers read "
+                        f"{want.view!r}")
+    if info.get("preset", settings["preset"]) != settings["preset"]:
+        problems.append(f"it was trained on the {info['preset']!r} world, this run is "
+                        f"{settings['preset']!r}")
+    for option in spec.options:
+        if info.get(option.name, settings[option.name]) != settings[option.name]:
+            problems.append(f"it was trained with {option.name}={info[option.name]}, this run "
+                            f"has {settings[option.name]}")
+    if (policy.net.num_actions, policy.net.joint) != (want.net.num_actions, want.net.joint):
+        problems.append(f"it has {policy.net.num_actions} actions (joint={policy.net.joint}); "
+                        f"{spec.name} needs {want.net.num_actions} (joint={want.net.joint})")
+    if problems:
+        raise SystemExit(f"--teacher {path} cannot teach {spec.name}: " + "; ".join(problems))
+
+
 def load_teacher(env: Env, path: str) -> Teacher:
     """The policy (e.g. a grid expert) saved under ``path`` (a run directory or its
     checkpoints) as a frozen :class:`Teacher` reading its own view of ``env``'s state."""
@@ -337,11 +369,13 @@ def main(spec: TaskSpec, argv: list[str] | None = None) -> dict:
                                          args) for name in names}
     for i, name in enumerate(names):
         trained_here = spec.teacher_routine in names[:i]
-        if (spec.routines[name].needs_policy_teacher and args.teacher is None
-                and not trained_here
-                and not os.path.exists(os.path.join(runs_dir, spec.teacher_routine))):
+        if not spec.routines[name].needs_policy_teacher or (trained_here and not args.teacher):
+            continue
+        teacher_path = args.teacher or os.path.join(runs_dir, spec.teacher_routine)
+        if not os.path.exists(teacher_path):
             raise SystemExit(f"{name} needs a teacher: run --routine {spec.teacher_routine} "
                              "first or pass --teacher PATH")
+        check_teacher(spec, settings, teacher_path)
     os.makedirs(results_dir, exist_ok=True)
 
     t0 = time.perf_counter()
@@ -365,7 +399,8 @@ def main(spec: TaskSpec, argv: list[str] | None = None) -> dict:
                                                      joint=configs[name].net.joint)
         done = run_and_record(configs[name], env, task.default_params, summary, results_dir,
                               run_dir, command, metrics={m.name: m.key for m in spec.metrics},
-                              teacher=teacher, teacher_path=teacher_path, run_info=dict(settings),
+                              teacher=teacher, teacher_path=teacher_path,
+                              run_info={"task": spec.name, **settings},
                               progress=not args.no_progress, mesh=mesh,
                               table=lambda s: summary_table(spec, s, settings), title=title,
                               plot=plot, time_limit_s=time_left(deadline), name=name,

@@ -702,11 +702,32 @@ def initial_carry(policy: Policy, num_envs: int, num_agents: int) -> Carry:
     return policy.initial_carry(num_envs * num_agents)
 
 
+def check_image_size(config: NetConfig, shape: Sequence[int]) -> None:
+    """Raises ValueError naming the layer when an image of ``shape`` (``[H, W, C]``) is too
+    small for the conv encoder of ``config`` (a VALID conv that would output nothing)."""
+    spec = ENCODERS[config.encoder]
+    if spec is None:
+        return
+    h, w = shape[0], shape[1]
+    for i, (_, kernel, stride) in enumerate(config.convs):
+        if spec[2] == "VALID":
+            h, w = (h - kernel) // stride + 1, (w - kernel) // stride + 1
+        else:
+            h, w = -(-h // stride), -(-w // stride)
+        if h < 1 or w < 1:
+            raise ValueError(f"a {shape[0]}x{shape[1]} {config.image_key!r} image is too small "
+                             f"for encoder {config.encoder!r}: conv {i + 1} of "
+                             f"{len(config.convs)} (kernel {kernel}, stride {stride}) would "
+                             "output no pixels")
+
+
 def init_params(
     network: Policy, key: jax.Array, obs_spec: dict[str, jax.ShapeDtypeStruct]
 ) -> dict:
     """Initialise parameters from one environment's observation spec (leaves
-    ``[num_agents, ...]``)."""
+    ``[num_agents, ...]``); an image too small for the encoder is a ValueError."""
+    if network.config.image_key is not None and network.config.image_key in obs_spec:
+        check_image_size(network.config, obs_spec[network.config.image_key].shape[1:])
     dummy = {k: jnp.zeros(v.shape, v.dtype) for k, v in obs_spec.items()}
     a = next(iter(dummy.values())).shape[0]
     if network.joint:

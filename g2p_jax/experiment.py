@@ -61,6 +61,47 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--num-envs", type=int, default=None, metavar="B",
                    help="environments per update (default: the preset's); fewer envs give more "
                    "updates per env step. Give other --results/--runs than the preset's runs")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="overrides",
+                   help="override one field of every routine's TrainConfig, e.g. ppo.lr=3e-4, "
+                   "ppo.num_epochs=4, il.lr=1e-3, net.hidden_size=256 (repeatable; a sweep: "
+                   "give other --results/--runs than the preset's runs)")
+
+
+def _parse_value(text: str, current: Any, field: str) -> Any:
+    """``text`` as a value of the type of ``current`` (bool, int, float, str or None)."""
+    try:
+        if isinstance(current, bool):
+            if text.lower() not in ("true", "false"):
+                raise ValueError
+            return text.lower() == "true"
+        if current is None:
+            return None if text.lower() == "none" else float(text)
+        if isinstance(current, (int, float, str)):
+            return type(current)(text)
+    except ValueError:
+        raise ValueError(f"--set {field}: {text!r} is not a {type(current).__name__}") from None
+    raise ValueError(f"--set {field}: a {type(current).__name__} field cannot be set from the "
+                     "command line")
+
+
+def override(cfg: Any, assignment: str, prefix: str = "") -> Any:
+    """``cfg`` (a dataclass) with one ``a.b=value`` assignment applied to its nested dataclass
+    fields; unknown fields and badly typed values are ValueErrors naming them."""
+    field, sep, text = assignment.partition("=")
+    if not sep or not field:
+        raise ValueError(f"--set {prefix + assignment!r}: expected FIELD=VALUE")
+    head, _, rest = field.partition(".")
+    names = {f.name for f in dataclasses.fields(cfg)}
+    if head not in names:
+        raise ValueError(f"--set {prefix + field}: {type(cfg).__name__} has no field {head!r} "
+                         f"(fields: {', '.join(sorted(names))})")
+    current = getattr(cfg, head)
+    if rest:
+        if not dataclasses.is_dataclass(current):
+            raise ValueError(f"--set {prefix + field}: {head!r} has no fields")
+        return dataclasses.replace(cfg, **{head: override(current, f"{rest}={text}",
+                                                          f"{prefix}{head}.")})
+    return dataclasses.replace(cfg, **{head: _parse_value(text, current, prefix + field)})
 
 
 def apply_run_arguments(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
@@ -73,6 +114,8 @@ def apply_run_arguments(cfg: TrainConfig, args: argparse.Namespace) -> TrainConf
     cfg = dataclasses.replace(cfg, net=net)
     if args.num_envs is not None:
         cfg = dataclasses.replace(cfg, num_envs=args.num_envs)
+    for assignment in args.overrides:
+        cfg = override(cfg, assignment)
     return cfg
 
 
@@ -365,8 +408,11 @@ def main(spec: TaskSpec, argv: list[str] | None = None) -> dict:
     results_dir, runs_dir = os.path.join(args.results, where), os.path.join(args.runs, where)
     title = spec.title.format(**settings)
     names = spec.expand(args.routine)
-    configs = {name: apply_run_arguments(spec.config(args.preset, name, args.steps, args.seed),
-                                         args) for name in names}
+    try:
+        configs = {name: apply_run_arguments(spec.config(args.preset, name, args.steps,
+                                                         args.seed), args) for name in names}
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
     for i, name in enumerate(names):
         trained_here = spec.teacher_routine in names[:i]
         if not spec.routines[name].needs_policy_teacher or (trained_here and not args.teacher):

@@ -211,3 +211,21 @@ def test_predator_prey_paths_and_headline_metrics():
     assert spec.path(spec.settings("cpu", "shaped", {"n": 6})) == "predator_prey/cpu/n6/shaped"
     assert {m.name: m.key for m in spec.metrics} == {
         "reward": "team_return", "per-predator": "return", "collisions": "collisions"}
+
+
+def test_set_overrides_nested_config_fields_with_typed_values():
+    from g2p_jax.experiment import override
+
+    cfg = TASKS["furnmove"].config("test", "expert")
+    got = override(override(override(cfg, "ppo.lr=3e-4"), "ppo.normalize_advantage=true"),
+                   "net.hidden_size=64")
+    assert (got.ppo.lr, got.ppo.normalize_advantage, got.net.hidden_size) == (3e-4, True, 64)
+    assert got.ppo.num_epochs == cfg.ppo.num_epochs and got.view == cfg.view
+    for bad, message in (("ppo.lrr=1", "PPOConfig has no field 'lrr'"),
+                         ("ppo.lr=abc", "'abc' is not a float"),
+                         ("num_envs=1.5", "'1.5' is not a int"),
+                         ("ppo", "expected FIELD=VALUE"),
+                         ("eval_fracs=1", "a tuple field cannot be set"),
+                         ("ppo.normalize_advantage=yes", "is not a bool")):
+        with pytest.raises(ValueError, match=message):
+            override(cfg, bad)

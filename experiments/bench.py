@@ -1,6 +1,7 @@
 """Throughput benchmark: PointNav env frames/s per view and batch size, and end-to-end training
 frames/s of the grid expert (PPO), DirectPix (PPO on pixels) and GridToPix (DAgger), with
-compile time and memory, on whatever device JAX sees.
+compile time and memory, on whatever device JAX sees; the other registered tasks' env frames/s
+per view (``--sections tasks``).
 
     python experiments/bench.py                       # the paper world, GPU-sized batches
     python experiments/bench.py --quick               # a small CPU-sized version

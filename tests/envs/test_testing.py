@@ -144,6 +144,20 @@ class FloatOracle(Toy):
         return super().oracle_action(state, params).astype(jnp.float32)
 
 
+class ShortCoordination(Toy):
+    """coordination types for one agent's actions only, not the joint ones."""
+
+    def coordination(self, state, params):
+        return jnp.zeros((self.num_actions,), jnp.int32)
+
+
+class UntypedCoordination(Toy):
+    """A coordination type below -1."""
+
+    def coordination(self, state, params):
+        return jnp.full((self.num_actions ** self.num_agents,), -2, jnp.int32)
+
+
 class DriftingEvalEpisodes(Toy):
     """reset_eval shifts its episodes by a Python counter: the same index, another episode."""
 
@@ -167,6 +181,8 @@ BROKEN = [
     (NaNMetric, {}, testing.FINITE, "success"),
     (FloatOracle, {}, testing.ORACLE, "float32[1], not int32[1]"),
     (DriftingEvalEpisodes, {}, testing.EVAL, "reset_eval(0), twice"),
+    (ShortCoordination, {"num_agents": 2}, testing.COORDINATION, "int32[4], not int32[16]"),
+    (UntypedCoordination, {}, testing.COORDINATION, "below -1"),
 ]
 
 
@@ -200,5 +216,5 @@ def test_a_broken_auto_reset_fails_naming_its_contract():
 
 def test_contract_errors_are_assertion_errors_with_every_contract_named():
     assert issubclass(EnvContractError, AssertionError)
-    assert len(set(testing.CONTRACTS)) == len(testing.CONTRACTS) == 16
+    assert len(set(testing.CONTRACTS)) == len(testing.CONTRACTS) == 17
     assert {b[2] for b in BROKEN} | {testing.AUTO_RESET} <= set(testing.CONTRACTS)

@@ -1,7 +1,7 @@
-"""experiments/furnmove.py on the tiny ``test`` preset: the SYNC expert and its GridToPix
-student train and land in summary.json with every headline metric; bad input (a preset, a
-reward structure, a teacher of another task, view or world, an image the encoder cannot take)
-fails with one clear line before any training."""
+"""experiments/furnmove.py on the tiny ``test`` preset: the SYNC expert (and, in the slow set,
+its GridToPix student) trains and lands in summary.json with every headline metric; bad input
+(a preset, a reward structure, a teacher of another task, view or world, an image the encoder
+cannot take) fails with one clear line before any training."""
 
 import json
 import os
@@ -13,27 +13,31 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "experime
 import furnmove  # noqa: E402
 import predator_prey  # noqa: E402
 
+from g2p_jax import experiment  # noqa: E402
+from g2p_jax.checkpoint import LoadedPolicy  # noqa: E402
 from g2p_jax.networks import NetConfig, check_image_size  # noqa: E402
 
 METRICS = {"md_spl", "success", "ep_length", "invalid_mass", "final_distance", "tvd"}
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    """The test preset's expert and GridToPix runs (shared by the tests below)."""
-    root = tmp_path_factory.mktemp("furnmove")
+def _train(root, routines):
     args = ["--preset", "test", "--results", str(root / "results"), "--runs", str(root / "runs"),
             "--no-progress"]
-    for routine in ("expert", "gridtopix"):
+    for routine in routines:
         summary = furnmove.main(["--routine", routine, *args])
     return root, summary
 
 
-def test_expert_and_student_are_summarised_with_every_metric(trained):
-    root, summary = trained
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """The test preset's expert run (shared by the tests below)."""
+    return _train(tmp_path_factory.mktemp("furnmove"), ["expert"])
+
+
+def _check_summary(root, summary, routines):
     out = root / "results" / "furnmove" / "test" / "terminal"
     on_disk = json.loads((out / "summary.json").read_text())
-    assert on_disk["routines"].keys() == summary["routines"].keys() == {"expert", "gridtopix"}
+    assert on_disk["routines"].keys() == summary["routines"].keys() == set(routines)
     for routine, entry in on_disk["routines"].items():
         assert set(entry["@10%"]) == METRICS, routine
         assert set(entry["@100%"]) == METRICS, routine
@@ -41,9 +45,20 @@ def test_expert_and_student_are_summarised_with_every_metric(trained):
         assert 0.0 <= ev["invalid_mass"] <= 1.0 and 0.0 <= ev["md_spl"] <= ev["success"] + 1e-6
         # Episode length in agent steps: two per joint step.
         assert ev["ep_length"] == pytest.approx(2 * ev["length"])
-    assert on_disk["routines"]["gridtopix"]["teacher"].endswith("expert")
     table = (out / "table.md").read_text()
     assert "| expert |" in table and "Invalid mass" in table
+    return on_disk
+
+
+def test_the_expert_is_summarised_with_every_metric(trained):
+    _check_summary(*trained, ["expert"])
+
+
+@pytest.mark.slow
+def test_expert_and_student_are_summarised_with_every_metric(tmp_path):
+    root, summary = _train(tmp_path, ["expert", "gridtopix"])
+    on_disk = _check_summary(root, summary, ["expert", "gridtopix"])
+    assert on_disk["routines"]["gridtopix"]["teacher"].endswith("expert")
 
 
 def test_bad_arguments_fail_before_training(trained, tmp_path, capsys):
@@ -54,12 +69,6 @@ def test_bad_arguments_fail_before_training(trained, tmp_path, capsys):
             furnmove.main(bad)
         assert message in capsys.readouterr().err
     out = ["--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs")]
-    # A pixel policy as the teacher: the student's own GridToPix run.
-    pixel_run = root / "runs" / "furnmove" / "test" / "terminal" / "gridtopix"
-    with pytest.raises(SystemExit, match="reads the 'pixels' view; furnmove's teachers read "
-                                         "'grid'"):
-        furnmove.main(["--preset", "test", "--routine", "gridtopix", "--teacher",
-                       str(pixel_run), *out])
     # The expert of another world preset.
     expert = root / "runs" / "furnmove" / "test" / "terminal" / "expert"
     with pytest.raises(SystemExit, match="trained on the 'test' world, this run is 'cpu'"):
@@ -70,6 +79,27 @@ def test_bad_arguments_fail_before_training(trained, tmp_path, capsys):
         predator_prey.main(["--preset", "test", "--routine", "gridtopix", "--teacher",
                             str(expert), *out])
     assert not (tmp_path / "results").exists()
+
+
+def test_a_teacher_of_another_view_or_action_space_is_refused(monkeypatch, trained):
+    root, _ = trained
+    expert = experiment.load_policy(str(root / "runs" / "furnmove" / "test" / "terminal" /
+                                        "expert"))
+    spec, settings = furnmove.SPEC, furnmove.SPEC.settings("test", "terminal")
+    pixel = LoadedPolicy(net=expert.net, params=None, view="pixels", config=expert.config)
+    monkeypatch.setattr(experiment, "load_policy", lambda path: pixel)
+    with pytest.raises(SystemExit, match="reads the 'pixels' view; furnmove's teachers read "
+                                         "'grid'"):
+        experiment.check_teacher(spec, settings, "some/run")
+    per_agent = LoadedPolicy(net=NetConfig(encoder="grid_cnn", image_key="cells",
+                                           num_actions=5), params=None, view="grid",
+                             config={"preset": "test"})
+    monkeypatch.setattr(experiment, "load_policy", lambda path: per_agent)
+    with pytest.raises(SystemExit, match="it has 5 actions \\(joint=False\\); furnmove needs "
+                                         "13 \\(joint=True\\)"):
+        experiment.check_teacher(spec, settings, "some/run")
+    monkeypatch.setattr(experiment, "load_policy", lambda path: expert)
+    experiment.check_teacher(spec, settings, "some/run")  # the right one passes
 
 
 def test_an_image_too_small_for_the_encoder_is_named():

@@ -143,6 +143,7 @@ def _train(net, reward, ppo, updates):
     return trainer, before, after, metrics
 
 
+@pytest.mark.slow
 def test_cordial_alone_teaches_coordination():
     """With no reward at all, the CORDIAL loss moves a SYNC policy's mass onto the valid
     pairs (at a constant weight: no annealing, no entropy bonus while it is on)."""

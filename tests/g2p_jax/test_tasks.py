@@ -174,7 +174,10 @@ def test_every_registered_task_is_well_formed(name):
     for preset in spec.learner_presets:
         for routine in spec.routines:
             cfg = spec.config(preset, routine)
-            assert cfg.net == spec.net_config(cfg.view, spec.learner_presets[preset])
+            want = spec.net_config(cfg.view, spec.learner_presets[preset])
+            if routine == "marginal_expert":  # FurnMove's baseline: SYNC with one component
+                want = dataclasses.replace(want, mixture_components=1)
+            assert cfg.net == want
     # The test preset's env has every routine's view and every headline metric (abstractly).
     check_task(spec, "test")
 

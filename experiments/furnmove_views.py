@@ -5,13 +5,17 @@ a random state-changing one when none brings it closer.
 
 Writes ``furnmove_views.png`` (rows: steps; columns: a top-down map, then each agent's pixels
 and grid views) and ``furnmove_episode.gif`` (the map and both agents' pixels, every step).
+With ``--score`` it also plays the lookahead on every val episode and writes its success and
+MD-SPL to ``lookahead_<preset>.json``: a privileged reference for how hard the episodes are.
 
     python experiments/furnmove_views.py --preset paper --out results/furnmove/views
+    python experiments/furnmove_views.py --preset cpu --score --out results/furnmove/views
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import pathlib
 
 import jax
@@ -47,6 +51,37 @@ def lookahead(env: FurnMove, params, key, state) -> jax.Array:
     return actions[jnp.argmin(score)].astype(jnp.int32)
 
 
+def score(env: FurnMove, params, split: str = "val") -> dict:
+    """The lookahead's mean episode metrics (success, MD-SPL, episode length in agent steps,
+    final distance) over every fixed episode of ``split``, all episodes at once."""
+    n = env.num_eval_episodes(split)
+    state, ts0 = jax.vmap(env.reset_eval, in_axes=(0, None, None))(jnp.arange(n), params,
+                                                                    split)
+    act = jax.vmap(lambda k, s: lookahead(env, params, k, s))
+    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+
+    @jax.jit
+    def play(state):
+        def body(loop, t):
+            state, done, metrics = loop
+            keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(0), t), n)
+            nxt, ts = step(keys, state, act(keys, state), params)
+            new = ts.done & ~done
+            metrics = jax.tree.map(lambda m, v: jnp.where(new, v, m), metrics, ts.metrics)
+            state = jax.tree.map(lambda a, b: jnp.where(
+                done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b), state, nxt)
+            return (state, done | ts.done, metrics), None
+
+        (_, done, metrics), _ = jax.lax.scan(body, (state, jnp.zeros((n,), bool), ts0.metrics),
+                                             jnp.arange(env.max_steps))
+        return done, metrics
+
+    done, metrics = play(state)
+    assert bool(done.all())
+    return {"split": split, "episodes": n,
+            **{k: float(np.mean(np.asarray(v))) for k, v in metrics.items()}}
+
+
 def top_down(env: FurnMove, params, state) -> np.ndarray:
     """uint8[G, G, 3] map, north up: floor, walls, furniture, dresser, TV, agents."""
     g = env.grid
@@ -74,9 +109,17 @@ def main() -> None:
     p.add_argument("--preset", default="paper", choices=sorted(PRESETS))
     p.add_argument("--index", type=int, default=0, help="val episode")
     p.add_argument("--out", default="results/furnmove/views")
+    p.add_argument("--score", action="store_true",
+                   help="also score the lookahead on every val episode")
     args = p.parse_args()
     env = FurnMove(PRESETS[args.preset])
     params = env.default_params
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.score:
+        result = {"preset": args.preset, **score(env, params)}
+        (out / f"lookahead_{args.preset}.json").write_text(json.dumps(result, indent=2) + "\n")
+        print(f"lookahead on {args.preset} val: {result}")
     step, act = jax.jit(env.step), jax.jit(lambda k, s: lookahead(env, params, k, s))
     views = jax.jit(lambda s: (env.view("pixels", s, params)["rgb"],
                                env.view("grid", s, params)["cells"]))
@@ -90,8 +133,6 @@ def main() -> None:
             break
         state, ts = step(jax.random.PRNGKey(t), state, act(jax.random.PRNGKey(t), state),
                          params)
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     end = "success" if float(ts.metrics["success"]) else "time limit"
     print(f"episode {args.index}: {len(frames) - 1} joint steps, {end}")
 

@@ -231,6 +231,24 @@ def cast_columns(
     )
 
 
+def _floor_and_ceiling(v: jax.Array, dirs: jax.Array, pos: jax.Array, palette: Palette,
+                       camera: Camera) -> tuple[jax.Array, jax.Array]:
+    """The floor's checker f32[H, W, 3] and the ceiling's colour f32[H, 1, 3], fogged by
+    distance, for rows at heights ``v`` f32[H] (above the horizon per focal length) and
+    column rays ``dirs`` f32[W, 2]. Each pixel's ray meets the floor z = 0 at depth
+    ``camera_height / -v`` (exact for v < 0) and the ceiling at ``(wall - camera) / v``."""
+    cam_h, wall_h = camera.camera_height_m, camera.wall_height_m
+    fog = lambda z: 1.0 / (1.0 + z / camera.fog_m)  # noqa: E731
+    floor_depth = cam_h / jnp.maximum(-v, 1e-6)  # [H]
+    points = pos[None, None, :] + floor_depth[:, None, None] * dirs[None, :, :]  # [H, W, 2]
+    tiles = jnp.floor(points / palette.tile_m).astype(jnp.int32)
+    checker = (tiles[..., 0] + tiles[..., 1]) % 2
+    floor_rgb = palette.floor.astype(jnp.float32)[checker] * fog(floor_depth)[:, None, None]
+    ceil_depth = (wall_h - cam_h) / jnp.maximum(v, 1e-6)
+    ceil_rgb = palette.ceiling.astype(jnp.float32)[None, None, :] * fog(ceil_depth)[:, None, None]
+    return floor_rgb, ceil_rgb
+
+
 def shade(
     hits: ColumnHits, palette: Palette, camera: Camera, pos: jax.Array, heading: jax.Array
 ) -> jax.Array:
@@ -254,15 +272,8 @@ def shade(
     stripe = 1.0 - 0.14 * (jnp.floor(hits.along / palette.stripe_m) % 2)
     wall_rgb = base * (face * stripe * fog(depth))[:, None]
 
-    # Floor: intersect each pixel's ray with z = 0 (depth cam_h / -v, exact for v < 0).
-    dirs = ray_directions(heading, camera)  # [W, 2]
-    floor_depth = cam_h / jnp.maximum(-v, 1e-6)  # [H]
-    points = pos[None, None, :] + floor_depth[:, None, None] * dirs[None, :, :]  # [H, W, 2]
-    tiles = jnp.floor(points / palette.tile_m).astype(jnp.int32)
-    checker = (tiles[..., 0] + tiles[..., 1]) % 2
-    floor_rgb = palette.floor.astype(jnp.float32)[checker] * fog(floor_depth)[:, None, None]
-    ceil_depth = (wall_h - cam_h) / jnp.maximum(v, 1e-6)
-    ceil_rgb = palette.ceiling.astype(jnp.float32)[None, None, :] * fog(ceil_depth)[:, None, None]
+    floor_rgb, ceil_rgb = _floor_and_ceiling(v, ray_directions(heading, camera), pos, palette,
+                                             camera)
 
     world_h = cam_h + v[:, None] * depth[None, :]  # [H, W] height seen at the wall's depth
     is_floor = world_h < 0.0
@@ -370,13 +381,7 @@ def render_blocks(
     stripe = 1.0 - 0.14 * (jnp.floor(pick(along) / palette.stripe_m) % 2)
     block_rgb = base * (shade_ * stripe * fog(jnp.where(hit, depth, 0.0)))[..., None]
 
-    floor_depth = cam_h / jnp.maximum(-v, 1e-6)  # [H]
-    points = pos[None, None, :] + floor_depth[:, None, None] * dirs[None, :, :]
-    tiles = jnp.floor(points / palette.tile_m).astype(jnp.int32)
-    checker = (tiles[..., 0] + tiles[..., 1]) % 2
-    floor_rgb = palette.floor.astype(jnp.float32)[checker] * fog(floor_depth)[:, None, None]
-    ceil_depth = (camera.wall_height_m - cam_h) / jnp.maximum(v, 1e-6)
-    ceil_rgb = palette.ceiling.astype(jnp.float32)[None, None, :] * fog(ceil_depth)[:, None, None]
+    floor_rgb, ceil_rgb = _floor_and_ceiling(v, dirs, pos, palette, camera)
     empty = jnp.where((v < 0)[:, None, None], floor_rgb, jnp.broadcast_to(ceil_rgb,
                                                                            floor_rgb.shape))
     img = jnp.where(hit[..., None], block_rgb, empty)

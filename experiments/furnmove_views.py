@@ -1,7 +1,6 @@
-"""Pictures of FurnMove's two views along one evaluation episode, the agents driven by a
-one-step lookahead: every step tries all 169 joint actions on a copy of the state and takes
-one that brings the TV closest to the dresser (ties: moving everything first, then at random),
-a random state-changing one when none brings it closer.
+"""Pictures of FurnMove's two views along one evaluation episode, the agents driven by the
+env's privileged one-step lookahead (``FurnMove.oracle_action``: every step tries all 169
+joint actions on the state and takes one that brings the TV closest to the dresser).
 
 Writes ``furnmove_views.png`` (rows: steps; columns: a top-down map, then each agent's pixels
 and grid views) and ``furnmove_episode.gif`` (the map and both agents' pixels, every step).
@@ -27,7 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from g2p_envs.furnmove import NUM_ACTIONS, PRESETS, FurnMove  # noqa: E402
+from g2p_envs.furnmove import PRESETS, FurnMove  # noqa: E402
 from g2p_envs.furnmove import env as fm  # noqa: E402
 
 # Grid-view channels drawn as colours (later ones on top).
@@ -36,28 +35,13 @@ CHANNEL_COLOURS = [(0, (60, 60, 60)), (1, (120, 120, 120)), (2, (40, 140, 40)),
                   [(3 + r, (220, 40, 40)) for r in range(4)]
 
 
-def lookahead(env: FurnMove, params, key, state) -> jax.Array:
-    """int32[2]: the joint action chosen as the module docstring says."""
-    joint = jnp.arange(NUM_ACTIONS**2)
-    actions = jnp.stack([joint // NUM_ACTIONS, joint % NUM_ACTIONS], -1)
-    nxt, _ = jax.vmap(env.step, in_axes=(None, None, 0, None))(key, state, actions, params)
-    dist = jax.vmap(env.distance, in_axes=(0, None))(nxt.tv, state.dresser)
-    changed = jnp.any(nxt.tv != state.tv, -1) | jnp.any(nxt.agents != state.agents, (-1, -2))
-    with_tv = (actions[:, 0] >= fm.MOVE_WITH_AHEAD) & (actions[:, 0] <= fm.MOVE_WITH_LEFT)
-    noise = jax.random.uniform(key, dist.shape)
-    closer = dist < env.distance(state.tv, state.dresser)
-    score = jnp.where(closer, -dist - 0.5 * with_tv + 0.1 * noise, 10.0 + noise)
-    score = jnp.where(changed, score, 1e3)
-    return actions[jnp.argmin(score)].astype(jnp.int32)
-
-
 def score(env: FurnMove, params, split: str = "val") -> dict:
     """The lookahead's mean episode metrics (success, MD-SPL, episode length in agent steps,
     final distance) over every fixed episode of ``split``, all episodes at once."""
     n = env.num_eval_episodes(split)
     state, ts0 = jax.vmap(env.reset_eval, in_axes=(0, None, None))(jnp.arange(n), params,
                                                                     split)
-    act = jax.vmap(lambda k, s: lookahead(env, params, k, s))
+    act = jax.vmap(lambda s: env.oracle_action(s, params))
     step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
 
     @jax.jit
@@ -65,7 +49,7 @@ def score(env: FurnMove, params, split: str = "val") -> dict:
         def body(loop, t):
             state, done, metrics = loop
             keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(0), t), n)
-            nxt, ts = step(keys, state, act(keys, state), params)
+            nxt, ts = step(keys, state, act(state), params)
             new = ts.done & ~done
             metrics = jax.tree.map(lambda m, v: jnp.where(new, v, m), metrics, ts.metrics)
             state = jax.tree.map(lambda a, b: jnp.where(
@@ -120,7 +104,7 @@ def main() -> None:
         result = {"preset": args.preset, **score(env, params)}
         (out / f"lookahead_{args.preset}.json").write_text(json.dumps(result, indent=2) + "\n")
         print(f"lookahead on {args.preset} val: {result}")
-    step, act = jax.jit(env.step), jax.jit(lambda k, s: lookahead(env, params, k, s))
+    step, act = jax.jit(env.step), jax.jit(lambda s: env.oracle_action(s, params))
     views = jax.jit(lambda s: (env.view("pixels", s, params)["rgb"],
                                env.view("grid", s, params)["cells"]))
     state, ts = env.reset_eval(jnp.int32(args.index), params, "val")
@@ -131,8 +115,7 @@ def main() -> None:
                        "cells": np.asarray(cells)})
         if t > 0 and bool(ts.done):
             break
-        state, ts = step(jax.random.PRNGKey(t), state, act(jax.random.PRNGKey(t), state),
-                         params)
+        state, ts = step(jax.random.PRNGKey(t), state, act(state), params)
     end = "success" if float(ts.metrics["success"]) else "time limit"
     print(f"episode {args.index}: {len(frames) - 1} joint steps, {end}")
 

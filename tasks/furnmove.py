@@ -69,6 +69,10 @@ ROUTINES = {
     "gridtopix": RoutineSpec("gridtopix", "pixels"),
     "gridtopix_then_directpix": RoutineSpec("gridtopix_then_directpix", "pixels"),
     "directpix": RoutineSpec("directpix", "pixels"),
+    # A diagnostic beside the paper's routines: the SYNC grid network imitating the env's
+    # privileged one-step lookahead (oracle_action) with DAgger, as PointNav's shortest-path
+    # imitation does for the pixel student.
+    "lookahead_il": RoutineSpec("gridtopix", "grid", teacher="oracle", colour="tab:purple"),
 }
 
 
@@ -155,7 +159,8 @@ SPEC = TaskSpec(
     default_preset="cpu",
     default_reward="terminal",
     groups={"main": ("expert", "gridtopix", "directpix"),
-            "experts": ("expert", "marginal_expert")},
+            "experts": ("expert", "marginal_expert"),
+            "paper": ("expert", "gridtopix", "gridtopix_then_directpix", "directpix")},
     teacher_routine="expert",
     paper=PAPER,
     eval_split="val",

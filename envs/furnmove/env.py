@@ -366,6 +366,27 @@ class FurnMove(Env):
                       reward=jnp.zeros((2,), jnp.float32))
         return new_state, ts
 
+    # ------------------------------------------------------------------ privileged expert
+    def oracle_action(self, state: FurnMoveState, params: FurnMoveParams) -> jax.Array:
+        """int32[2]: a one-step lookahead with the privileged state. All 169 joint actions are
+        tried on the state; among those that change it, one that brings the TV closest to the
+        dresser is taken (ties: moving everything first, then a pseudo-random order seeded by
+        the state), else a pseudo-random state-changing one. Deterministic; it solves 90.7% of
+        the ``cpu`` world's val episodes (results/furnmove/README.md)."""
+        joint = jnp.arange(NUM_ACTIONS**2)
+        actions = jnp.stack([joint // NUM_ACTIONS, joint % NUM_ACTIONS], -1).astype(jnp.int32)
+        key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.seed), state.t)
+        key = jax.random.fold_in(key, (state.tv * jnp.array([1, 97, 9409])).sum())
+        nxt, _ = jax.vmap(self.step, in_axes=(None, None, 0, None))(key, state, actions, params)
+        dist = jax.vmap(self.distance, in_axes=(0, None))(nxt.tv, state.dresser)
+        changed = (jnp.any(nxt.tv != state.tv, -1)
+                   | jnp.any(nxt.agents != state.agents, (-1, -2)))
+        with_tv = (actions[:, 0] >= MOVE_WITH_AHEAD) & (actions[:, 0] <= MOVE_WITH_LEFT)
+        noise = jax.random.uniform(key, dist.shape)
+        closer = dist < self.distance(state.tv, state.dresser)
+        score = jnp.where(closer, -dist - 0.5 * with_tv + 0.1 * noise, 10.0 + noise)
+        return actions[jnp.argmin(jnp.where(changed, score, 1e3))]
+
     # ------------------------------------------------------------------ views
     def view(self, name: str, state: FurnMoveState, params: FurnMoveParams) -> dict:
         self.check_view_name(name)

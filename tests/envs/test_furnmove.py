@@ -287,6 +287,20 @@ def test_success_progress_md_spl_and_the_time_limit(env, open_params, step):
     assert float(ts.metrics["final_distance"]) == pytest.approx(1.25)
 
 
+def test_the_oracle_takes_a_step_that_brings_the_tv_closest(env, open_params, step):
+    # From the success test's start: carrying everything north is the only way closer.
+    s = state(env, (5, 4, 0), [(2, 4, N), (8, 4, N)], dresser=(5, 9, 0))
+    action = env.oracle_action(s, open_params)
+    assert action.dtype == jnp.int32 and action.shape == (2,)
+    s1, ts = do(step, s, open_params, *[int(a) for a in action])
+    assert s1.tv.tolist() == [5, 5, 0] and float(ts.reward_parts.progress[0]) == 1.0
+    # Playing it to the end solves the episode in S0 - 1 = 4 joint steps.
+    for _ in range(3):
+        s1, ts = do(step, s1, open_params, *[int(a) for a in env.oracle_action(s1, open_params)])
+    assert bool(ts.terminated) and float(ts.metrics["success"]) == 1.0
+    np.testing.assert_array_equal(env.oracle_action(s, open_params), action)  # deterministic
+
+
 def test_the_appendix_structure_drops_only_the_failed_action_penalty(env, open_params, step):
     s = state(env, (5, 5, 0), [(5, 8, N), (2, 5, N)])
     wrapped = EpisodeStats(env, REWARD_STRUCTURES["terminal_no_failed_action"])

@@ -41,7 +41,11 @@ agent at the bottom row's middle facing up (V = 15: 14 cells ahead, 7 to each si
 3-6 the other agent one-hot over its rotation relative to this agent's, 7 TV cells, 8 dresser
 cells. ``pixels`` = ``{"rgb": uint8[2, S, S, 3]}``, each agent's first-person view from
 :func:`g2p_envs.render.raycast.render_blocks`: walls, furniture, the dresser, the lifted TV and
-the other agent as blocks of their own colour and height.
+the other agent as blocks of their own colour and height (where the TV is held over the
+dresser the TV is drawn).
+
+The privileged expert (:meth:`FurnMove.oracle_action`) is a one-step lookahead over the 169
+joint actions on the true state.
 """
 
 from __future__ import annotations

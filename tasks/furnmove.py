@@ -78,9 +78,10 @@ ROUTINES = {
 
 def net_config(view: str, preset: TrainPreset, mixture_components: int = NUM_ACTIONS
                ) -> NetConfig:
-    """SYNC: per agent, the grid CNN on embedded cells (or a Nature-k4 CNN on pixels), an LSTM,
-    talk-and-reply communication and a mixture of ``mixture_components`` products of
-    marginals (cordial-sync's 13), with a per-agent critic."""
+    """SYNC: per agent, the grid CNN on embedded cells (or a Nature-k4 CNN on pixels, standing
+    in for cordial-sync's 5 convs with max-pooling), an LSTM, talk-and-reply communication and
+    a mixture of ``mixture_components`` products of marginals (cordial-sync's 13), with a
+    per-agent critic."""
     common = dict(num_actions=NUM_ACTIONS, hidden_size=preset.hidden_size,
                   feature_size=preset.feature_size, core="lstm", joint=True,
                   mixture_components=mixture_components, comm="talk_reply")
@@ -103,7 +104,7 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
         view=spec.view, net=net_config(spec.view, preset, k),
         num_envs=preset.num_envs, rollout_len=preset.rollout_len,
         # cordial-sync's A3C as synchronous A2C: one pass, GAE lambda 1, entropy 0.01, raw
-        # advantages, and the CORDIAL loss.
+        # advantages, and the CORDIAL loss; plain Adam (cordial-sync uses its amsgrad variant).
         ppo=PPOConfig.a2c(lr=preset.lr, gamma=0.99, gae_lambda=1.0, entropy_coef=0.01,
                           normalize_advantage=False, max_grad_norm=1.0, coordination_coef=1.0,
                           coordination_anneal_steps=preset.coordination_anneal_steps),

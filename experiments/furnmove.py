@@ -1,5 +1,6 @@
 """FurnMove: two agents carry a TV onto a dresser. The SYNC grid expert, a marginal grid expert,
-GridToPix, GridToPix->DirectPix and DirectPix, evaluated on the fixed val episodes.
+GridToPix, GridToPix->DirectPix, DirectPix and ``lookahead_il`` (the grid net imitating the
+env's privileged lookahead), evaluated on the fixed val episodes.
 
     python experiments/furnmove.py                        # cpu preset, terminal, main routines
     python experiments/furnmove.py --routine all --reward shaped

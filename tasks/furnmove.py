@@ -1,8 +1,9 @@
 """Furniture moving (cordial-sync's FurnMove), declared: the worlds of :mod:`g2p_envs.furnmove`,
 SYNC policies (a mixture of 13 products of marginals, talk-and-reply communication, LSTM) for
 the grid expert, GridToPix, GridToPix->DirectPix and DirectPix, a grid expert with independent
-marginals beside them, synchronous A2C with the CORDIAL loss, and the paper's tables 1 and 2
-with the appendix's metrics (episode length, invalid probability mass, final distance)."""
+marginals and the grid net imitating the env's privileged lookahead beside them, synchronous
+A2C with the CORDIAL loss, and the paper's tables 1 and 2 with the appendix's metrics (episode
+length, invalid probability mass, final distance)."""
 
 from __future__ import annotations
 
@@ -133,8 +134,8 @@ PAPER = PaperNumbers(by="reward", values={
 SPEC = TaskSpec(
     name="furnmove",
     description="FurnMove (two agents carry a TV onto a dresser): the SYNC grid expert, a "
-    "marginal grid expert, GridToPix, GridToPix->DirectPix and DirectPix, evaluated on the "
-    "fixed val episodes.",
+    "marginal grid expert, GridToPix, GridToPix->DirectPix, DirectPix and the grid net "
+    "imitating the privileged lookahead, evaluated on the fixed val episodes.",
     make_env=make_env,
     world_presets=PRESETS,
     learner_presets=TRAIN_PRESETS,

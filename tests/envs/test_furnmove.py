@@ -363,10 +363,11 @@ def test_pixel_view_shows_the_tv_dresser_and_the_other_agent(env, open_params):
     # Agent 0 looks south at the TV and, over it, agent 1; the dresser is behind it.
     assert has(rgb[0], "tv") > 0 and has(rgb[0], "agent") > 0 and has(rgb[0], "dresser") == 0
     assert has(rgb[1], "tv") > 0 and has(rgb[1], "agent") > 0
-    # Without the TV between them, agent 1 sees more of agent 0.
-    far = state(env, (5, 5, 0), [(5, 8, S), (5, 2, N)], dresser=(5, 10, 0)).replace(
-        tv=jnp.array([5, 5, 0]))
-    assert has(np.asarray(env.images(far, open_params))[1], "agent") == has(rgb[1], "agent")
+    # With the TV moved out from between them, agent 1 sees more of agent 0 and less TV.
+    aside = s.replace(tv=jnp.array([8, 5, 0]))
+    rgb_aside = np.asarray(env.images(aside, open_params))
+    assert has(rgb_aside[1], "agent") > has(rgb[1], "agent")
+    assert has(rgb_aside[1], "tv") < has(rgb[1], "tv")
 
 
 def test_env_contract(env):

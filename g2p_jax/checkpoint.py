@@ -17,14 +17,25 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
+import json
 import os
-from typing import Any
+import shutil
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from g2p_jax.errors import CheckpointError, RunError
 from g2p_jax.networks import Carry, NetConfig, Policy, initial_carry, make_policy
+from g2p_jax.rollout import Rows
+
+T = TypeVar("T")
 
 
 def _manager(directory: str, max_to_keep: int | None = 2) -> ocp.CheckpointManager:
@@ -34,8 +45,59 @@ def _manager(directory: str, max_to_keep: int | None = 2) -> ocp.CheckpointManag
     )
 
 
+# Beside each step's items: the size and SHA-256 of every file of the step, written once the
+# step is complete, so a truncated or altered file is found before anything is restored (a
+# flipped byte in an array chunk could otherwise restore as wrong numbers without an error).
+MANIFEST = "g2p_manifest.json"
+
+
+def _step_files(step_dir: str) -> list[str]:
+    files = []
+    for root, _, names in os.walk(step_dir):
+        files += [os.path.relpath(os.path.join(root, n), step_dir) for n in names]
+    return sorted(f for f in files if f != MANIFEST)
+
+
+def _sha256(path: str) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _write_manifest(step_dir: str) -> None:
+    entries = {f: [os.path.getsize(os.path.join(step_dir, f)), _sha256(os.path.join(step_dir, f))]
+               for f in _step_files(step_dir)}
+    tmp = os.path.join(step_dir, MANIFEST + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(entries, f)
+    os.replace(tmp, os.path.join(step_dir, MANIFEST))
+
+
+def verify(directory: str, step: int) -> None:
+    """Raises ``ValueError`` naming the first file of checkpoint ``step`` that is missing, of
+    another size or of other content than its manifest says. Checkpoints written before
+    manifests existed pass unchecked."""
+    step_dir = os.path.join(directory, str(step))
+    path = os.path.join(step_dir, MANIFEST)
+    if not os.path.exists(path):
+        return
+    with open(path) as f:
+        entries = json.load(f)
+    for name, (size, digest) in entries.items():
+        file = os.path.join(step_dir, name)
+        if not os.path.exists(file):
+            raise ValueError(f"{name} is missing")
+        if os.path.getsize(file) != size:
+            raise ValueError(f"{name} has {os.path.getsize(file)} bytes, not {size}")
+        if _sha256(file) != digest:
+            raise ValueError(f"{name} does not match its checksum")
+
+
 def save(directory: str, step: int, state: Any, params: Any, config: dict) -> None:
-    """Write checkpoint ``step`` (blocking, so a crash right after loses nothing)."""
+    """Write checkpoint ``step`` and its manifest (blocking, so a crash right after loses
+    nothing; a crash before the manifest leaves a step that is verified as orbax's)."""
     with _manager(directory) as manager:
         manager.save(
             step,
@@ -46,6 +108,71 @@ def save(directory: str, step: int, state: Any, params: Any, config: dict) -> No
             ),
         )
         manager.wait_until_finished()
+    _write_manifest(os.path.join(os.path.abspath(directory), str(step)))
+
+
+def all_steps(directory: str) -> list[int]:
+    """The checkpoint steps under ``directory``, newest first (none when it does not exist)."""
+    if not os.path.isdir(directory):
+        return []
+    with _manager(directory) as manager:
+        return sorted(manager.all_steps(), reverse=True)
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0][:200] if text else ''}"
+
+
+def newest_readable(directory: str, read: Callable[[int], T], what: str = "checkpoint"
+                    ) -> tuple[int, T, list[int]] | None:
+    """``(step, read(step), broken steps)`` for the newest step under ``directory`` that
+    verifies against its manifest and that ``read`` reads without error, warning (one line
+    each) for every newer step that does not; None when there are no steps. ``read``'s
+    own refusals of a readable step (e.g. a config mismatch) are :class:`RunError` errors, which
+    propagate. Raises :class:`CheckpointError` naming the folder when no step is readable."""
+    steps = all_steps(directory)
+    if not steps:
+        return None
+    broken = []
+    for step in steps:
+        try:
+            verify(directory, step)
+            value = read(step)
+        except RunError:  # read's own verdict on a readable step, e.g. another config
+            raise
+        except Exception as err:  # noqa: BLE001 - any failure to read is the same answer
+            broken.append(step)
+            print(f"warning: {what} step {step} under {directory} cannot be read "
+                  f"({_first_line(err)}); trying an older step", file=sys.stderr)
+            continue
+        return step, value, broken
+    raise CheckpointError(f"no {what} under {directory} can be read (steps "
+                          f"{', '.join(map(str, steps))}); delete {os.path.dirname(directory)} "
+                          "(or pass --fresh) to start that run over")
+
+
+def aside_path(path: str, tag: str) -> str:
+    """A new name beside ``path`` to move it to: ``<path>.<tag>-<time>``, with a count
+    appended when that exists already."""
+    base = f"{path}.{tag}-{time.strftime('%Y%m%d-%H%M%S')}"
+    candidate, n = base, 1
+    while os.path.exists(candidate):
+        candidate, n = f"{base}-{n}", n + 1
+    return candidate
+
+
+def set_aside(directory: str, steps: Sequence[int]) -> str | None:
+    """Moves broken ``steps`` out of ``directory`` into ``<directory>.broken/`` (kept for a
+    look, and out of the way of the run's next saves); returns that folder."""
+    if not steps:
+        return None
+    aside = directory.rstrip("/") + ".broken"
+    os.makedirs(aside, exist_ok=True)
+    for step in steps:
+        shutil.move(os.path.join(directory, str(step)),
+                    aside_path(os.path.join(aside, str(step)), "at"))
+    return aside
 
 
 def _checkpoints_dir(path: str) -> str:
@@ -56,15 +183,22 @@ def _checkpoints_dir(path: str) -> str:
 
 def _restore_policy(path: str, step: int | None) -> tuple[int, dict]:
     """``(step, {"policy": params, "config": dict})`` of checkpoint ``step`` (default: the
-    latest) of a run directory or its ``checkpoints/``; the train state is not read."""
+    newest readable one, see :func:`newest_readable`) of a run directory or its
+    ``checkpoints/``; the train state is not read."""
     directory = _checkpoints_dir(path)
-    with _manager(directory) as manager:
-        step = manager.latest_step() if step is None else step
-        if step is None:
-            raise FileNotFoundError(f"no checkpoint under {directory}")
-        restored = manager.restore(step, args=ocp.args.Composite(
-            policy=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
-    return step, restored
+
+    def read(step: int) -> dict:
+        with _manager(directory) as manager:
+            return manager.restore(step, args=ocp.args.Composite(
+                policy=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
+
+    if step is not None:
+        verify(directory, step)
+        return step, read(step)
+    found = newest_readable(directory, read, "policy checkpoint")
+    if found is None:
+        raise FileNotFoundError(f"no checkpoint under {directory}")
+    return found[0], found[1]
 
 
 def export_policy(path: str, out: str, step: int | None = None) -> int:
@@ -143,6 +277,25 @@ class LoadedPolicy:
     def initial_carry(self, num_envs: int, num_agents: int = 1) -> Carry:
         """Zero recurrent state for ``num_envs`` environments of ``num_agents`` agents."""
         return initial_carry(self.network, num_envs, num_agents)
+
+    def act(self, obs: dict, carry: Carry, start: jax.Array, key: jax.Array,
+            deterministic: bool = False) -> tuple[jax.Array, Carry]:
+        """Actions for B environments, as the env takes them: ``obs`` is the env's view
+        (leaves ``[B, A, ...]``, the view this policy reads: :attr:`view`; e.g.
+        :func:`g2p_jax.rollout.env_view` of B states), ``carry`` from
+        :meth:`initial_carry` ``(B, A)`` or the last call, ``start`` bool[B] (True where an
+        episode begins: the carry is reset there), ``key`` a PRNG key for sampling (the mode
+        when ``deterministic``). Returns ``(actions int32[B, A], carry)``::
+
+            policy = load_policy("runs/pointnav/cpu-small/terminal/expert/seed0")
+            carry = policy.initial_carry(num_envs, env.num_agents)
+            actions, carry = policy.act(env_view(env, policy.view, states, params), carry,
+                                        start, key)
+        """
+        rows = Rows(jax.tree.leaves(obs)[0].shape[1], self.net.joint)
+        carry, pi, _ = self.apply(rows.obs(obs), carry, rows.start(start))
+        action = pi.mode() if deterministic else pi.sample(seed=key)
+        return rows.env_action(action).astype(jnp.int32), carry
 
 
 def load_policy(path: str, step: int | None = None) -> LoadedPolicy:

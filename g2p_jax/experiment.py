@@ -17,6 +17,7 @@ import platform
 import shlex
 import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -25,13 +26,14 @@ import jax
 from jax.sharding import Mesh
 
 from g2p_envs.core import Env, wrap_for_training
-from g2p_jax.checkpoint import latest_step, load_policy
+from g2p_jax.checkpoint import aside_path, latest_step, load_policy
+from g2p_jax.errors import EXIT_TIME_LIMIT, RunError
 from g2p_jax.networks import COMPUTE_DTYPES
 from g2p_jax.parallel import make_mesh
 from g2p_jax.rollout import Teacher, oracle_teacher, policy_teacher
 from g2p_jax.routines import TrainConfig
-from g2p_jax.runner import run
-from g2p_jax.tasks import HEADLINE_FRACS, RoutineSpec, TaskSpec
+from g2p_jax.runner import dumps, run
+from g2p_jax.tasks import HEADLINE_FRACS, TaskSpec
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -161,7 +163,16 @@ def check_teacher(spec: TaskSpec, settings: Mapping[str, Any], path: str) -> Non
     if policy.view != want.view:
         problems.append(f"it reads the {policy.view!r} view; {spec.name}'s teachers read "
                         f"{want.view!r}")
-    if info.get("preset", settings["preset"]) != settings["preset"]:
+    if "world" in info:
+        # Field by field, leaving out what only the pixel view reads: a grid teacher of the
+        # same world with another camera still teaches.
+        here = spec.world(settings["preset"])
+        for field in sorted(set(info["world"]) | set(here)):
+            if field in spec.pixel_fields or info["world"].get(field) == here.get(field):
+                continue
+            problems.append(f"its world has {field}={info['world'].get(field)}, this run's "
+                            f"({settings['preset']}) has {here.get(field)}")
+    elif info.get("preset", settings["preset"]) != settings["preset"]:
         problems.append(f"it was trained on the {info['preset']!r} world, this run is "
                         f"{settings['preset']!r}")
     for option in spec.options:
@@ -203,35 +214,84 @@ def mesh_for(devices: int) -> Mesh | None:
     return None if devices == 1 else make_mesh(devices or None)
 
 
-def prepare_run(name: str, routine: RoutineSpec, runs_dir: str, args: argparse.Namespace,
-                env: Env, teacher_routine: str, joint: bool = False
-                ) -> tuple[str, Teacher | None, str | None]:
-    """``(run_dir, teacher, teacher_path)`` of the run ``name`` of ``routine``: the run
-    directory ``runs_dir/name`` (emptied under ``--fresh``) and, for a routine that imitates,
-    its teacher: the env's oracle (over joint actions when the student's policy is
-    ``joint``), or a policy loaded from ``--teacher`` or else from this preset's run of
-    ``teacher_routine``, with a clear exit when there is none yet."""
-    run_dir = os.path.join(runs_dir, name)
+def run_folder(name: str, seed: int, steps: int | None) -> str:
+    """A run's checkpoint folder below its task's runs path: ``<name>/seed<k>``, with
+    ``-steps<N>`` for a budget other than the preset's (``steps`` None), so that seeds and
+    budgets of one routine coexist."""
+    return os.path.join(name, f"seed{seed}" + ("" if steps is None else f"-steps{steps}"))
+
+
+def result_name(name: str, seed: int, steps: int | None) -> str:
+    """The name a run is recorded under in its results folder (files ``<it>.metrics.jsonl``,
+    ``<it>.config.json``; its ``summary.json`` entry): the routine's name for seed 0 on the
+    preset's budget (the runs the tables show), else ``<name>.seed<k>[.steps<N>]``."""
+    if seed == 0 and steps is None:
+        return name
+    return f"{name}.seed{seed}" + ("" if steps is None else f".steps{steps}")
+
+
+def budget_arg(spec: TaskSpec, args: argparse.Namespace, name: str) -> int | None:
+    """``--steps`` when it is not the preset's budget of routine ``name`` (else None)."""
+    if args.steps is None or args.steps == spec.config(args.preset, name).total_steps:
+        return None
+    return args.steps
+
+
+def teacher_dir(spec: TaskSpec, args: argparse.Namespace, runs_dir: str) -> str:
+    """Where the policy teacher of a run is read: ``--teacher``, else the run of the task's
+    teacher routine with this run's seed and ``--steps``."""
+    return args.teacher or os.path.join(runs_dir, run_folder(
+        spec.teacher_routine, args.seed, budget_arg(spec, args, spec.teacher_routine)))
+
+
+def prepare_run(spec: TaskSpec, name: str, runs_dir: str, args: argparse.Namespace,
+                env: Env, joint: bool = False) -> tuple[str, Teacher | None, str | None]:
+    """``(run_dir, teacher, teacher_path)`` of the run of ``spec``'s routine ``name``: the run
+    directory (:func:`run_folder` below ``runs_dir``; removed under ``--fresh``, and nothing
+    else is) and, for a routine that imitates, its teacher: the env's oracle (over joint
+    actions when the student's policy is ``joint``), or the policy of :func:`teacher_dir`,
+    with a clear exit when there is none yet."""
+    routine = spec.routines[name]
+    run_dir = os.path.join(runs_dir, run_folder(name, args.seed, budget_arg(spec, args, name)))
     if args.fresh and os.path.isdir(run_dir):
         shutil.rmtree(run_dir)
     if not routine.needs_teacher:
         return run_dir, None, None
     if routine.teacher == "oracle":
         return run_dir, oracle_teacher(env, joint=joint), None
-    teacher_path = args.teacher or os.path.join(runs_dir, teacher_routine)
+    teacher_path = teacher_dir(spec, args, runs_dir)
     if not os.path.exists(teacher_path):
-        raise SystemExit(f"{name} needs a teacher: run --routine {teacher_routine} first or "
-                         "pass --teacher PATH")
+        raise SystemExit(f"{name} needs a teacher: run --routine {spec.teacher_routine} "
+                         "first or pass --teacher PATH")
     return run_dir, load_teacher(env, teacher_path), teacher_path
 
 
-def load_summary(results_dir: str, command: str) -> dict:
-    """``results_dir/summary.json`` (or a fresh one) stamped with this device and command."""
-    path = os.path.join(results_dir, "summary.json")
-    summary: dict[str, Any] = {"routines": {}}
-    if os.path.exists(path):
+def read_summary(path: str) -> dict | None:
+    """The summary at ``path``; None when there is none. A file that is not a summary (not
+    JSON, or without its ``routines``) is moved aside to ``<path>.garbled-<time>`` with a
+    one-line warning naming both paths, and reads as none: the runs it recorded keep their
+    metrics files, and recording them again rebuilds their entries."""
+    if not os.path.exists(path):
+        return None
+    try:
         with open(path) as f:
             summary = json.load(f)
+        if not isinstance(summary, dict) or not isinstance(summary.get("routines"), dict):
+            raise ValueError("no 'routines' mapping")
+    except (ValueError, UnicodeDecodeError) as err:
+        aside = aside_path(path, "garbled")
+        os.replace(path, aside)
+        print(f"warning: {path} is not a readable summary ({type(err).__name__}: "
+              f"{str(err).splitlines()[0] if str(err) else ''}); moved it to {aside}",
+              file=sys.stderr)
+        return None
+    return summary
+
+
+def load_summary(results_dir: str, command: str) -> dict:
+    """``results_dir/summary.json`` (or a fresh one, see :func:`read_summary`) stamped with
+    this device and command."""
+    summary = read_summary(os.path.join(results_dir, "summary.json")) or {"routines": {}}
     summary.update(device=device_name(), command=command, jax=jax.__version__)
     return summary
 
@@ -239,20 +299,18 @@ def load_summary(results_dir: str, command: str) -> dict:
 def _merge_from_disk(summary: dict, path: str, keep: str) -> None:
     """Take the other routines' entries from ``path`` as it is now: another process may have
     recorded a routine into the same results since this one read the summary."""
-    if not os.path.exists(path):
-        return
-    with open(path) as f:
-        on_disk = json.load(f)
-    for name, entry in on_disk.get("routines", {}).items():
+    on_disk = read_summary(path) or {"routines": {}}
+    for name, entry in on_disk["routines"].items():
         if name != keep:
             summary["routines"][name] = entry
 
 
 def _write_json_atomic(path: str, obj: dict) -> None:
-    """Write through a temporary file and a rename, so a reader never sees half a file."""
+    """Write strict JSON through a temporary file and a rename, so a reader never sees half a
+    file."""
     tmp = f"{path}.tmp{os.getpid()}"
     with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2)
+        f.write(dumps(obj, indent=2))
     os.replace(tmp, path)
 
 
@@ -318,6 +376,7 @@ def run_and_record(
         "devices": 1 if mesh is None else mesh.size,
         "command": command,
         "teacher": teacher_path,
+        "seed": cfg.seed,
     }
     _merge_from_disk(summary, os.path.join(results_dir, "summary.json"), keep=routine)
     _write_json_atomic(os.path.join(results_dir, "summary.json"), summary)
@@ -325,8 +384,7 @@ def run_and_record(
         with open(os.path.join(results_dir, "table.md"), "w") as f:
             f.write(table(summary))
     final = evals.get("@100%", {})
-    shown = " ".join(f"{metric} {final.get(key, float('nan')):.3f}"
-                     for metric, key in names.items())
+    shown = " ".join(f"{metric} {_number(final.get(key))}" for metric, key in names.items())
     print(f"{routine}: val {shown} ({seconds:.0f}s)", file=sys.stderr)
     if plot is None:
         return evals
@@ -338,6 +396,10 @@ def run_and_record(
         plot_learning_curves(results_dir, os.path.join(results_dir, "learning_curves.png"),
                              title=title, **plot)
     return evals
+
+
+def _number(value: Any) -> str:
+    return "-" if value is None else f"{value:.3f}"
 
 
 def summary_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> str:
@@ -368,6 +430,71 @@ def summary_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) ->
     return "\n".join(lines) + "\n"
 
 
+# A budget that whole chunks of updates change by more than this share is refused.
+BUDGET_TOLERANCE = 0.05
+
+
+def _writable(path: str, flag: str) -> str | None:
+    """None when folder ``path`` can be made and written (tried in its nearest existing
+    ancestor, so nothing is left behind), else why not."""
+    existing = os.path.abspath(path)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    try:
+        if not os.path.isdir(existing):
+            raise NotADirectoryError(f"{existing} is a file")
+        with tempfile.NamedTemporaryFile(dir=existing, prefix=".write-check-"):
+            pass
+    except OSError as err:
+        return f"{flag} {path}: cannot write there ({err})"
+    return None
+
+
+def check_plan(spec: TaskSpec, args: argparse.Namespace, configs: Mapping[str, TrainConfig],
+               results_dir: str, runs_dir: str) -> list[str]:
+    """Everything about a command that can be checked before the env is built, in one place;
+    exits with one line for the first problem: the device count, the split of every run's
+    environments over devices and minibatches, a budget that whole chunks would change by
+    more than :data:`BUDGET_TOLERANCE` (when ``--steps`` set it), and
+    folders that cannot be written. Returns notes to print: budgets that round a little."""
+    available = jax.local_device_count()
+    devices = args.devices or available
+    if devices > available:
+        raise SystemExit(f"--devices {args.devices}: only {available} local "
+                         f"{jax.devices()[0].platform} device{'s' * (available > 1)} here")
+    notes = []
+    for name, cfg in configs.items():
+        b = cfg.num_envs
+        if b % devices:
+            raise SystemExit(f"{name}: {b} environments do not split over {devices} devices; "
+                             f"give --num-envs a multiple of {devices}")
+        for kind, _ in cfg.phases:
+            hyper = cfg.ppo if kind == "rl" else cfg.il
+            parts = hyper.num_minibatches * cfg.shuffle_groups
+            if b % (parts * devices):
+                raise SystemExit(
+                    f"{name}: {b} environments do not split into {hyper.num_minibatches} "
+                    f"{kind} minibatches x {cfg.shuffle_groups} groups x {devices} devices; "
+                    f"give --num-envs a multiple of {parts * devices}")
+        actual = cfg.num_updates * cfg.steps_per_update
+        if actual == cfg.total_steps:
+            continue
+        change = abs(actual - cfg.total_steps) / cfg.total_steps
+        what = (f"{name}: a budget of {cfg.total_steps:,} steps is {cfg.num_chunks} chunks x "
+                f"{cfg.updates_per_chunk} updates x {cfg.num_envs} envs x {cfg.rollout_len} "
+                f"steps = {actual:,} steps")
+        if args.steps is not None and change > BUDGET_TOLERANCE:
+            unit = cfg.num_chunks * cfg.steps_per_update
+            raise SystemExit(f"{what}, {change:.0%} off; ask for a multiple of {unit:,} "
+                             "(or change --num-envs)")
+        notes.append(what)
+    for path, flag in ((results_dir, "--results"), (runs_dir, "--runs")):
+        problem = _writable(path, flag)
+        if problem:
+            raise SystemExit(problem)
+    return notes
+
+
 def parse_args(spec: TaskSpec, argv: list[str] | None = None) -> argparse.Namespace:
     """The command line of ``spec``'s script: ``--routine`` (a routine, a group or ``all``),
     ``--reward``, the task's own options, ``--preset`` and :func:`add_run_arguments`'
@@ -394,11 +521,23 @@ def parse_args(spec: TaskSpec, argv: list[str] | None = None) -> argparse.Namesp
 def main(spec: TaskSpec, argv: list[str] | None = None) -> dict:
     """Runs ``spec``'s command line (``argv``; default ``sys.argv[1:]``): each routine of
     ``--routine`` in turn, resuming from its checkpoints under
-    ``<runs>/<task>/<preset>[/<options>]/<reward>/<routine>/`` and recorded under the same path
-    below ``<results>`` (:func:`run_and_record`: metrics, config, ``summary.json``,
-    ``table.md``, ``learning_curves.png``). Every config is built, and every needed teacher
-    found, before the env is. Returns the summary (``{"device", "devices", "command", "jax",
-    "routines": {routine: entry}}``)."""
+    ``<runs>/<task>/<preset>[/<options>]/<reward>/<routine>/seed<k>[-steps<N>]/`` and recorded
+    below ``<results>/<task>/<preset>[/<options>]/<reward>/`` (:func:`run_and_record`:
+    metrics, config, ``summary.json``, ``table.md``, ``learning_curves.png``; under
+    :func:`result_name`). Every config is built, every needed teacher checked and the plan
+    validated (:func:`check_plan`) before the env is. Returns the summary (``{"device",
+    "devices", "command", "jax", "routines": {name: entry}}``).
+
+    Exits (``SystemExit``) with one line on a problem (status 1; :class:`RunError` errors such as
+    a non-finite loss included), and with status :data:`g2p_jax.errors.EXIT_TIME_LIMIT` (75)
+    when ``--time-limit`` stopped it cleanly: the same command then resumes."""
+    try:
+        return _main(spec, argv)
+    except RunError as err:
+        raise SystemExit(f"error: {err}") from None
+
+
+def _main(spec: TaskSpec, argv: list[str] | None) -> dict:
     args = parse_args(spec, argv)
     given = sys.argv[1:] if argv is None else argv
     command = " ".join(["python", spec.script] + [shlex.quote(a) for a in given])
@@ -417,40 +556,42 @@ def main(spec: TaskSpec, argv: list[str] | None = None) -> dict:
         trained_here = spec.teacher_routine in names[:i]
         if not spec.routines[name].needs_policy_teacher or (trained_here and not args.teacher):
             continue
-        teacher_path = args.teacher or os.path.join(runs_dir, spec.teacher_routine)
+        teacher_path = teacher_dir(spec, args, runs_dir)
         if not os.path.exists(teacher_path):
             raise SystemExit(f"{name} needs a teacher: run --routine {spec.teacher_routine} "
                              "first or pass --teacher PATH")
         check_teacher(spec, settings, teacher_path)
+    for note in check_plan(spec, args, configs, results_dir, runs_dir):
+        print(f"note: {note}", file=sys.stderr)
     os.makedirs(results_dir, exist_ok=True)
+    summary = load_summary(results_dir, command)
 
     t0 = time.perf_counter()
+    deadline = None if args.time_limit is None else t0 + args.time_limit
     task = spec.build_env(settings)
     env = wrap_for_training(task, spec.reward_structures[args.reward])
     print(f"built {title} in {time.perf_counter() - t0:.1f}s on {device_name()}",
           file=sys.stderr)
-    summary = load_summary(results_dir, command)
     mesh = mesh_for(args.devices)
     summary["devices"] = 1 if mesh is None else mesh.size
     plotted = [m for m in spec.metrics if m.plot]
     plot = {"metrics": tuple(m.key for m in plotted), "ylims": tuple(m.ylim for m in plotted),
             "labels": tuple(m.heading for m in plotted),
             "colours": {name: r.colour for name, r in spec.routines.items() if r.colour}}
-    deadline = None if args.time_limit is None else t0 + args.time_limit
+    run_info = {"task": spec.name, **settings, "world": spec.world(args.preset)}
     for name in names:
         if out_of_time(deadline, name):
-            break
-        run_dir, teacher, teacher_path = prepare_run(name, spec.routines[name], runs_dir, args,
-                                                     env, spec.teacher_routine,
+            raise SystemExit(EXIT_TIME_LIMIT)
+        run_dir, teacher, teacher_path = prepare_run(spec, name, runs_dir, args, env,
                                                      joint=configs[name].net.joint)
         done = run_and_record(configs[name], env, task.default_params, summary, results_dir,
                               run_dir, command, metrics={m.name: m.key for m in spec.metrics},
-                              teacher=teacher, teacher_path=teacher_path,
-                              run_info={"task": spec.name, **settings},
+                              teacher=teacher, teacher_path=teacher_path, run_info=run_info,
                               progress=not args.no_progress, mesh=mesh,
                               table=lambda s: summary_table(spec, s, settings), title=title,
-                              plot=plot, time_limit_s=time_left(deadline), name=name,
+                              plot=plot, time_limit_s=time_left(deadline),
+                              name=result_name(name, args.seed, budget_arg(spec, args, name)),
                               progress_metrics=plot["metrics"])
         if done is None:  # out of time: the same command resumes here
-            break
+            raise SystemExit(EXIT_TIME_LIMIT)
     return summary

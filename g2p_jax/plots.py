@@ -23,8 +23,13 @@ COLOURS = {
 
 
 def load_records(path: str) -> list[dict]:
+    """The records of a metrics file, with the nulls that stand for non-finite values (e.g.
+    a chunk without finished episodes) read back as NaN."""
+    def nan_for_null(record: dict) -> dict:
+        return {k: float("nan") if v is None else v for k, v in record.items()}
+
     with open(path) as f:
-        return [json.loads(line) for line in f if line.strip()]
+        return [nan_for_null(json.loads(line)) for line in f if line.strip()]
 
 
 def plot_learning_curves(results_dir: str, out_path: str, metrics: Sequence[str], *,
@@ -51,7 +56,8 @@ def plot_learning_curves(results_dir: str, out_path: str, metrics: Sequence[str]
         routine = os.path.basename(path)[: -len(".metrics.jsonl")]
         records = load_records(path)
         # Runs without a routine colour still draw both their lines in one colour.
-        colour = colours.get(routine, f"C{i}")
+        # (by the routine's name: "expert.seed1" is drawn as "expert" is).
+        colour = colours.get(routine, colours.get(routine.split(".")[0], f"C{i}"))
         train = [r for r in records if r["kind"] == "train"]
         evals = [r for r in records if r["kind"] == "eval"]
         if train:

@@ -50,6 +50,9 @@ ROUTINES = ("expert", "directpix", "gridtopix", "gridtopix_then_directpix")
 NEEDS_TEACHER = ("gridtopix", "gridtopix_then_directpix")
 # Teacher kinds: a frozen policy network, or the task's privileged oracle_action.
 TEACHERS = ("policy", "oracle")
+# A chunk's metrics ``NONFINITE + q`` (int32[]): the index in the chunk of the first update
+# whose quantity ``q`` (a loss term, ``grad_norm`` or ``params``) was NaN or infinite, else -1.
+NONFINITE = "nonfinite/"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -354,7 +357,11 @@ class Trainer:
         params, opt_state, aux = self.learn(kind, state, batch, info)
         key, _, _ = _update_keys(state)
         metrics = {**aux, **{k: v for k, v in info.items() if k != "clip"}}
-        return TrainState(params, opt_state, runner, key, state.update + 1), metrics
+        # What the finite-check watches: every loss term, the gradient norm and the params.
+        finite = {f"finite/{k}": jnp.isfinite(v).all() for k, v in aux.items()}
+        finite["finite/params"] = jnp.stack(
+            [jnp.isfinite(x).all() for x in jax.tree.leaves(params)]).all()
+        return TrainState(params, opt_state, runner, key, state.update + 1), {**metrics, **finite}
 
     def _scan_updates(self, kind: str, state, env_params, teacher_params, phase_start: int,
                       phase_len: int, length: int):
@@ -362,11 +369,15 @@ class Trainer:
             return self.update(kind, state, env_params, teacher_params, phase_start, phase_len)
 
         state, metrics = jax.lax.scan(body, state, None, length=length)
-        # Episode statistics add up over the chunk; everything else is averaged.
-        reduced = {
-            k: (v.sum() if k == "episodes" or k.endswith("_sum") else v.mean())
-            for k, v in metrics.items()
-        }
+        # Episode statistics add up over the chunk; everything else is averaged. Each watched
+        # quantity becomes the index in the chunk of its first non-finite update (-1: none).
+        reduced = {}
+        for k, v in metrics.items():
+            if k.startswith("finite/"):
+                reduced[NONFINITE + k[len("finite/"):]] = jnp.where(
+                    v.all(), -1, jnp.argmin(v)).astype(jnp.int32)
+            else:
+                reduced[k] = v.sum() if k == "episodes" or k.endswith("_sum") else v.mean()
         return state, reduced
 
     def chunk(self, chunk_index: int):

@@ -17,6 +17,7 @@ one evaluation abstractly) and is what the tests run for every registered spec.
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -169,6 +170,9 @@ class TaskSpec:
         options: the task's own command-line options.
         paper: the paper's numbers, or None.
         eval_split: the split of the fixed evaluation episodes runs are scored on.
+        pixel_fields: fields of the world config that only the pixel view reads (camera,
+            image size): a teacher on another view trained with other values of them still
+            teaches; every other field must match (:func:`g2p_jax.experiment.check_teacher`).
     """
 
     name: str
@@ -191,6 +195,7 @@ class TaskSpec:
     options: tuple[TaskOption, ...] = ()
     paper: PaperNumbers | None = None
     eval_split: str = "val"
+    pixel_fields: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         def fail(msg: str) -> None:
@@ -226,6 +231,10 @@ class TaskSpec:
         metric_names = [m.name for m in self.metrics]
         if not self.metrics or len(set(metric_names)) != len(metric_names):
             fail(f"metric names {metric_names} must be given and unique")
+        for preset, world in self.world_presets.items():
+            unknown = [f for f in self.pixel_fields if not hasattr(world, f)]
+            if unknown:
+                fail(f"pixel fields {unknown} are not fields of preset {preset!r}'s world")
         option_names = [o.name for o in self.options]
         if set(option_names) & set(RESERVED) or len(set(option_names)) != len(option_names):
             fail(f"option names {option_names} clash with each other or with {RESERVED}")
@@ -277,6 +286,10 @@ class TaskSpec:
         parts = [self.name, str(settings["preset"])]
         parts += [o.path.format(settings[o.name]) for o in self.options if o.path]
         return "/".join([*parts, str(settings["reward"])])
+
+    def world(self, preset: str) -> dict[str, Any]:
+        """Preset ``preset``'s world config as JSON values (as a run records it)."""
+        return json.loads(json.dumps(dataclasses.asdict(self.world_presets[preset])))
 
     def build_env(self, settings: Mapping[str, Any]) -> Env:
         """The bare env of ``settings`` (not yet wrapped for training)."""

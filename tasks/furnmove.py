@@ -138,6 +138,7 @@ SPEC = TaskSpec(
     "imitating the privileged lookahead, evaluated on the fixed val episodes.",
     make_env=make_env,
     world_presets=PRESETS,
+    pixel_fields=("image_size", "camera_height_m", "hfov_deg"),
     learner_presets=TRAIN_PRESETS,
     net_config=net_config,
     train_config=train_config,

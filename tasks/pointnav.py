@@ -153,6 +153,7 @@ SPEC = TaskSpec(
     "val episodes.",
     make_env=make_env,
     world_presets=PRESETS,
+    pixel_fields=("image_size", "camera_height_m", "hfov_deg", "wall_height_m"),
     learner_presets=TRAIN_PRESETS,
     net_config=net_config,
     train_config=train_config,

@@ -127,6 +127,7 @@ SPEC = TaskSpec(
     "episodes.",
     make_env=make_env,
     world_presets=WORLD_PRESETS,
+    pixel_fields=("image_size", "view_extent"),
     learner_presets=TRAIN_PRESETS,
     net_config=net_config,
     train_config=train_config,

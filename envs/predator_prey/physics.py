@@ -22,12 +22,29 @@ results/predator_prey/README.md.
 
 from __future__ import annotations
 
+import contextlib
+import io
+
 import jax
 import jax.numpy as jnp
 import mujoco
-from mujoco import mjx
 
 from g2p_envs.predator_prey.config import PredatorPreyConfig
+
+
+def _import_mjx():
+    """``mujoco.mjx``, without the "Failed to import warp" lines it prints for its optional
+    Warp backend (not used here) on every import where Warp is not installed."""
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        from mujoco import mjx
+    for line in printed.getvalue().splitlines():
+        if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
+            print(line)
+    return mjx
+
+
+mjx = _import_mjx()
 
 
 def model_xml(cfg: PredatorPreyConfig) -> str:

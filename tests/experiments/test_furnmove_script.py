@@ -58,7 +58,7 @@ def test_the_expert_is_summarised_with_every_metric(trained):
 def test_expert_and_student_are_summarised_with_every_metric(tmp_path):
     root, summary = _train(tmp_path, ["expert", "gridtopix"])
     on_disk = _check_summary(root, summary, ["expert", "gridtopix"])
-    assert on_disk["routines"]["gridtopix"]["teacher"].endswith("expert")
+    assert on_disk["routines"]["gridtopix"]["teacher"].endswith(os.path.join("expert", "seed0"))
 
 
 def test_bad_arguments_fail_before_training(trained, tmp_path, capsys):
@@ -70,8 +70,9 @@ def test_bad_arguments_fail_before_training(trained, tmp_path, capsys):
         assert message in capsys.readouterr().err
     out = ["--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs")]
     # The expert of another world preset.
-    expert = root / "runs" / "furnmove" / "test" / "terminal" / "expert"
-    with pytest.raises(SystemExit, match="trained on the 'test' world, this run is 'cpu'"):
+    expert = root / "runs" / "furnmove" / "test" / "terminal" / "expert" / "seed0"
+    with pytest.raises(SystemExit, match="cannot teach furnmove: its world has "
+                       r"eval_episodes_per_room=\d+, this run's \(cpu\) has 200"):
         furnmove.main(["--preset", "cpu", "--routine", "gridtopix", "--teacher", str(expert),
                        *out])
     # Another task's teacher.

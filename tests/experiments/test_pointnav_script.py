@@ -31,7 +31,8 @@ def _run_and_check(tmp_path, routines):
             assert 0.0 <= entry[label]["spl"] <= entry[label]["success"] <= 1.0, routine
         assert os.path.exists(os.path.join(out, f"{routine}.metrics.jsonl"))
     taught = want & {"gridtopix", "gridtopix_then_directpix"}
-    assert taught and all(on_disk["routines"][r]["teacher"].endswith("expert") for r in taught)
+    teacher = os.path.join("expert", "seed0")
+    assert taught and all(on_disk["routines"][r]["teacher"].endswith(teacher) for r in taught)
     if "shortest_path_il" in want:  # GridToPix's distillation from the oracle: no checkpoint
         assert on_disk["routines"]["shortest_path_il"]["teacher"] is None
         with open(os.path.join(out, "shortest_path_il.config.json")) as f:

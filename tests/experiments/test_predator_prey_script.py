@@ -38,7 +38,8 @@ def _run_and_check(tmp_path, routines):
             assert ev["return"] <= 10 * ev["collisions"] + 1e-5
         assert f"| {routine} |" in open(os.path.join(out, "table.md")).read()
     taught = want & {"gridtopix", "gridtopix_then_directpix"}
-    assert taught and all(on_disk["routines"][r]["teacher"].endswith("expert") for r in taught)
+    teacher = os.path.join("expert", "seed0")
+    assert taught and all(on_disk["routines"][r]["teacher"].endswith(teacher) for r in taught)
     assert os.path.getsize(os.path.join(out, "learning_curves.png")) > 10_000
 
 

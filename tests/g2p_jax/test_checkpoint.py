@@ -3,13 +3,16 @@ import os
 
 import chex
 import jax
+import jax.numpy as jnp
 import pytest
 from toy_env import REWARD, Toy
 
 from g2p_envs.core import wrap_for_training
 from g2p_jax import checkpoint
-from g2p_jax.networks import NetConfig
+from g2p_jax.errors import CheckpointError
+from g2p_jax.networks import NetConfig, init_params, make_policy
 from g2p_jax.ppo import PPOConfig
+from g2p_jax.rollout import Rows, env_view
 from g2p_jax.routines import TrainConfig, Trainer
 from g2p_jax.runner import run
 
@@ -103,6 +106,7 @@ def test_a_run_saved_before_a_config_field_existed_resumes(tmp_path, straight_ru
     stored = json.loads(meta.read_text())
     del stored["train"]["net"]["compute_dtype"]
     meta.write_text(json.dumps(stored))
+    (meta.parent.parent / checkpoint.MANIFEST).unlink()  # such runs had no manifests either
     assert run(cfg, env, env.default_params, split, progress=False) == full
 
 
@@ -136,3 +140,90 @@ def test_exported_policy_loads_as_the_run_does_without_its_train_state(tmp_path)
 def test_load_policy_without_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError):
         checkpoint.load_policy(str(tmp_path))
+
+
+# --- checkpoints that heal -------------------------------------------------------------------
+def _two_step_run(tmp_path):
+    env = wrap_for_training(Toy(), REWARD)
+    cfg = _config(total_steps=16 * 8 * 4, num_chunks=4, eval_fracs=(1.0,))
+    out = str(tmp_path / "run")
+    run(cfg, env, env.default_params, out, progress=False)
+    return out, f"{out}/checkpoints"
+
+
+def _a_file(step_dir):
+    return next(os.path.join(d, f) for d, _, fs in sorted(os.walk(step_dir)) for f in sorted(fs)
+                if f != checkpoint.MANIFEST and os.path.getsize(os.path.join(d, f)) > 8)
+
+
+def test_manifests_find_a_flipped_byte_and_a_truncated_file(tmp_path):
+    _, ckpt = _two_step_run(tmp_path)
+    checkpoint.verify(ckpt, 4)
+    path = _a_file(f"{ckpt}/4")
+    data = bytearray(open(path, "rb").read())
+    data[3] ^= 1
+    open(path, "wb").write(bytes(data))
+    with pytest.raises(ValueError, match="does not match its checksum"):
+        checkpoint.verify(ckpt, 4)
+    open(path, "wb").write(bytes(data[:-1]))
+    with pytest.raises(ValueError, match=f"has {len(data) - 1} bytes, not {len(data)}"):
+        checkpoint.verify(ckpt, 4)
+
+
+def test_a_policy_loads_from_the_newest_intact_step(tmp_path, capsys):
+    out, ckpt = _two_step_run(tmp_path)
+    want = checkpoint.load_policy(out, step=3)
+    open(_a_file(f"{ckpt}/4"), "ab").write(b"x")
+    got = checkpoint.load_policy(out)
+    chex.assert_trees_all_equal(got.params, want.params)
+    assert f"warning: policy checkpoint step 4 under {ckpt} cannot be read" in (
+        capsys.readouterr().err)
+
+
+def test_no_readable_step_is_one_error_naming_the_folder(tmp_path):
+    out, ckpt = _two_step_run(tmp_path)
+    for step in (3, 4):
+        open(_a_file(f"{ckpt}/{step}"), "ab").write(b"x")
+    with pytest.raises(CheckpointError, match=f"no policy checkpoint under {ckpt} can be read "
+                       r"\(steps 4, 3\); delete " + out):
+        checkpoint.load_policy(out)
+
+
+def test_a_run_resumes_past_a_broken_latest_step_and_sets_it_aside(tmp_path, capsys):
+    env = wrap_for_training(Toy(), REWARD)
+    cfg = _config(total_steps=16 * 8 * 4, num_chunks=4, eval_fracs=(1.0,))
+    straight, split = str(tmp_path / "straight"), str(tmp_path / "split")
+    full = run(cfg, env, env.default_params, straight, progress=False)
+    run(cfg, env, env.default_params, split, progress=False, max_chunks=3)
+    open(_a_file(f"{split}/checkpoints/3"), "ab").write(b"x")
+    assert run(cfg, env, env.default_params, split, progress=False) == full
+    err = capsys.readouterr().err
+    assert "checkpoint step 3 under" in err and "resuming from step 2" in err
+    assert os.listdir(f"{split}/checkpoints.broken")[0].startswith("3.at-")
+    assert _train_records(straight) == _train_records(split)
+
+
+# --- using a trained policy from Python ------------------------------------------------------
+@pytest.mark.parametrize("joint", [False, True])
+def test_act_takes_the_envs_observations_and_gives_its_actions(joint):
+    env = Toy(num_agents=2)
+    params = env.default_params
+    net = NetConfig(encoder="mlp", num_actions=4, vector_keys=("vec",), hidden_size=16,
+                    joint=joint)
+    network = make_policy(net)
+    weights = init_params(network, jax.random.PRNGKey(0), env.observation_spec("grid", params))
+    policy = checkpoint.LoadedPolicy(net=net, params=weights, view="grid", config={})
+    states = jax.vmap(lambda k: env.reset(k, params)[0])(jax.random.split(
+        jax.random.PRNGKey(1), 5))
+    obs = env_view(env, "grid", states, params)
+    start = jnp.ones(5, bool)
+
+    carry = policy.initial_carry(5, env.num_agents)
+    actions, carry = policy.act(obs, carry, start, jax.random.PRNGKey(2))
+    assert actions.shape == (5, 2) and actions.dtype == jnp.int32
+    assert ((0 <= actions) & (actions < 4)).all()
+    # The deterministic actions are the modes of the policy's own rows.
+    rows = Rows(2, joint)
+    _, pi, _ = policy.apply(rows.obs(obs), policy.initial_carry(5, 2), rows.start(start))
+    mode, _ = policy.act(obs, policy.initial_carry(5, 2), start, None, deterministic=True)
+    assert (mode == rows.env_action(pi.mode())).all()

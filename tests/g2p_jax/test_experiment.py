@@ -1,9 +1,11 @@
 """g2p_jax.experiment: summaries recorded by processes that share a results directory."""
 
+import argparse
 import json
 import os
 
 from g2p_jax import experiment
+from g2p_tasks import TASKS
 
 
 def test_a_recorded_summary_keeps_what_another_process_wrote(tmp_path):
@@ -28,3 +30,37 @@ def test_merging_without_a_summary_on_disk_changes_nothing(tmp_path):
     mine = {"routines": {"expert": {"spl": 0.5}}}
     experiment._merge_from_disk(mine, str(tmp_path / "summary.json"), keep="expert")
     assert mine == {"routines": {"expert": {"spl": 0.5}}}
+
+
+def test_a_summary_garbled_on_disk_is_set_aside_and_this_process_keeps_its_entries(
+        tmp_path, capsys):
+    path = str(tmp_path / "summary.json")
+    with open(path, "w") as f:
+        f.write('{"routines": {"exp')
+    mine = {"routines": {"expert": {"spl": 0.5}}}
+    experiment._merge_from_disk(mine, path, keep="gridtopix")
+    assert mine == {"routines": {"expert": {"spl": 0.5}}}
+    (aside,) = os.listdir(tmp_path)
+    assert aside.startswith("summary.json.garbled-")
+    assert f"warning: {path} is not a readable summary (JSONDecodeError: " in (
+        capsys.readouterr().err)
+    with open(path, "w") as f:
+        json.dump([1, 2], f)  # JSON, but not a summary
+    assert experiment.read_summary(path) is None and len(os.listdir(tmp_path)) == 2
+
+
+def test_runs_are_named_by_seed_and_budget_and_fresh_removes_only_the_one_named(tmp_path):
+    spec = TASKS["pointnav"]
+    runs = str(tmp_path)
+    for name in ("seed0", "seed1", "seed1-steps9000"):
+        os.makedirs(os.path.join(runs, "expert", name, "checkpoints"))
+    args = argparse.Namespace(seed=1, steps=None, fresh=True, preset="test", teacher=None)
+    run_dir, teacher, _ = experiment.prepare_run(spec, "expert", runs, args, env=None)
+    assert (run_dir, teacher) == (os.path.join(runs, "expert", "seed1"), None)
+    assert sorted(os.listdir(os.path.join(runs, "expert"))) == ["seed0", "seed1-steps9000"]
+    default = spec.config("test", "expert").total_steps
+    assert experiment.budget_arg(spec, argparse.Namespace(steps=default, preset="test"),
+                                 "expert") is None
+    assert experiment.result_name("expert", 0, None) == "expert"
+    assert experiment.result_name("expert", 2, 9000) == "expert.seed2.steps9000"
+    assert experiment.run_folder("expert", 2, 9000) == os.path.join("expert", "seed2-steps9000")

@@ -8,7 +8,7 @@ shortest-path imitation baseline, evaluated on the 994 fixed val episodes.
 Writes under ``results/pointnav/<preset>/<reward>/``: ``<routine>.metrics.jsonl``,
 ``<routine>.config.json``, ``learning_curves.png``, ``table.md`` and ``summary.json``
 (``{"device", "devices", "command", "routines": {routine: {"@10%": {"spl", "success"},
-"@100%": ...}}}``). Checkpoints go to ``runs/pointnav/<preset>/<reward>/<routine>/`` (not
+"@100%": ...}}}``). Checkpoints go to ``runs/pointnav/<preset>/<reward>/<routine>/seed<k>/`` (not
 committed); an interrupted run resumes from there when started again with the same arguments.
 
 The task (presets, routines, metrics, the paper's numbers) is declared in

@@ -163,10 +163,10 @@ def check_teacher(spec: TaskSpec, settings: Mapping[str, Any], path: str) -> Non
     if policy.view != want.view:
         problems.append(f"it reads the {policy.view!r} view; {spec.name}'s teachers read "
                         f"{want.view!r}")
-    if "world" in info:
+    here = spec.world(settings["preset"])
+    if info.get("world") is not None and here is not None:
         # Field by field, leaving out what only the pixel view reads: a grid teacher of the
         # same world with another camera still teaches.
-        here = spec.world(settings["preset"])
         for field in sorted(set(info["world"]) | set(here)):
             if field in spec.pixel_fields or info["world"].get(field) == here.get(field):
                 continue
@@ -578,7 +578,9 @@ def _main(spec: TaskSpec, argv: list[str] | None) -> dict:
     plot = {"metrics": tuple(m.key for m in plotted), "ylims": tuple(m.ylim for m in plotted),
             "labels": tuple(m.heading for m in plotted),
             "colours": {name: r.colour for name, r in spec.routines.items() if r.colour}}
-    run_info = {"task": spec.name, **settings, "world": spec.world(args.preset)}
+    run_info = {"task": spec.name, **settings}
+    if spec.world(args.preset) is not None:
+        run_info["world"] = spec.world(args.preset)
     for name in names:
         if out_of_time(deadline, name):
             raise SystemExit(EXIT_TIME_LIMIT)

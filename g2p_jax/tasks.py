@@ -287,9 +287,13 @@ class TaskSpec:
         parts += [o.path.format(settings[o.name]) for o in self.options if o.path]
         return "/".join([*parts, str(settings["reward"])])
 
-    def world(self, preset: str) -> dict[str, Any]:
-        """Preset ``preset``'s world config as JSON values (as a run records it)."""
-        return json.loads(json.dumps(dataclasses.asdict(self.world_presets[preset])))
+    def world(self, preset: str) -> dict[str, Any] | None:
+        """Preset ``preset``'s world config as JSON values (as a run records it); None when
+        the config is not a dataclass (then teachers are checked by the preset's name)."""
+        world = self.world_presets[preset]
+        if not dataclasses.is_dataclass(world):
+            return None
+        return json.loads(json.dumps(dataclasses.asdict(world)))
 
     def build_env(self, settings: Mapping[str, Any]) -> Env:
         """The bare env of ``settings`` (not yet wrapped for training)."""

@@ -45,6 +45,10 @@ class PointNavConfig:
     min_geodesic_m: float = 1.0
     max_geodesic_m: float = 30.0
     min_island_radius_m: float = 1.5
+    # Val and test scenes are unseen: a candidate whose solid layout differs from some train
+    # scene's in less than this share of the map's cells (e.g. the empty one-room box, which
+    # one room and no furniture make every time) is redrawn.
+    min_layout_difference: float = 0.02
     num_train_scenes: int = 100
     train_goals_per_scene: int = 8
     train_starts_per_goal: int = 4

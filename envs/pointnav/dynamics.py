@@ -55,6 +55,26 @@ def can_move(
     return free[..., 0] & (~diagonal | (free[..., 1] & free[..., 2]))
 
 
+# How far short of a blocked cell's edge a move along one axis stops (m): inside its own cell,
+# with room for float32 rounding at map coordinates of up to tens of metres.
+WALL_GAP_M = 1e-4
+
+
+def _advance_axis(nav_at: NavLookup, shape: tuple[int, int], cell: float, pos: jax.Array,
+                  delta: jax.Array, axis: jax.Array) -> jax.Array:
+    """``pos`` moved by ``delta``'s component along ``axis`` (0: x, 1: y; traced), or, when the
+    cell it would enter is blocked, up to :data:`WALL_GAP_M` short of that cell's edge."""
+    unit = jax.nn.one_hot(axis, 2, dtype=pos.dtype)
+    d = (delta * unit).sum()
+    target = pos + d * unit
+    here = (pos * unit).sum()
+    edge = (jnp.floor(here / cell) + (d > 0)) * cell
+    stop = jnp.where(d > 0, jnp.maximum(here, edge - WALL_GAP_M),
+                     jnp.minimum(here, edge + WALL_GAP_M))
+    clamped = pos + (stop - here) * unit
+    return jnp.where(is_free(nav_at, shape, cell, target), target, clamped)
+
+
 def move_forward(
     nav_at: NavLookup,
     shape: tuple[int, int],
@@ -67,8 +87,10 @@ def move_forward(
     """Position after a forward move of ``distance`` metres, sliding along walls.
 
     The move is split into ``num_substeps`` equal sub-steps (shorter than a cell, so nothing can
-    be tunnelled through). A blocked sub-step tries its x-only and y-only components and keeps the
-    longer allowed one (habitat-style sliding); if neither is allowed the agent stays.
+    be tunnelled through). A sub-step that would end in a blocked cell (or cut a corner) moves
+    along each axis as far as the cells allow instead, the larger component first: the agent
+    stops at the wall (:data:`WALL_GAP_M` short of it) and slides along it with the
+    component parallel to the wall, as habitat's navmesh does.
 
     Args:
         pos: f32[2]; heading: f32[]; distance: f32[]; num_substeps: static int.
@@ -77,14 +99,12 @@ def move_forward(
         f32[2].
     """
     delta = (distance / num_substeps) * jnp.stack([jnp.cos(heading), jnp.sin(heading)])
-    # Candidate displacements: the full sub-step, then its x-only and y-only parts.
-    options = jnp.stack([delta, delta * jnp.array([1.0, 0.0]), delta * jnp.array([0.0, 1.0])])
-    x_first = jnp.abs(delta[0]) >= jnp.abs(delta[1])
+    first = jnp.where(jnp.abs(delta[0]) >= jnp.abs(delta[1]), 0, 1)
 
     def sub_step(_, p):
-        targets = p + options  # [3, 2]
-        ok = can_move(nav_at, shape, cell, jnp.broadcast_to(p, targets.shape), targets)
-        slide = jnp.where(ok[1] & (x_first | ~ok[2]), targets[1], jnp.where(ok[2], targets[2], p))
-        return jnp.where(ok[0], targets[0], slide)
+        target = p + delta
+        slid = _advance_axis(nav_at, shape, cell, p, delta, first)
+        slid = _advance_axis(nav_at, shape, cell, slid, delta, 1 - first)
+        return jnp.where(can_move(nav_at, shape, cell, p, target), target, slid)
 
     return jax.lax.fori_loop(0, num_substeps, sub_step, pos, unroll=True)

@@ -24,7 +24,7 @@ from flax import struct
 from g2p_envs.core import Env, RewardParts, TimeStep
 from g2p_envs.pointnav import dynamics, episodes, scenes, views
 from g2p_envs.pointnav.config import PointNavConfig
-from g2p_envs.pointnav.geodesic import UNREACHABLE, compute_fields, geodesic_at
+from g2p_envs.pointnav.geodesic import UNREACHABLE, blocked_sums, compute_fields, geodesic_at
 from g2p_envs.render import raycast
 
 STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
@@ -67,9 +67,12 @@ class PointNavParams(struct.PyTreeNode):
 
     Attributes:
         nav: bool[S, N, N]; navigable cells.
+        nav_sums: int32[S, N + 1, N + 1]; prefix sums of the blocked cells
+            (:func:`g2p_envs.pointnav.geodesic.blocked_sums`), for line-of-sight tests.
         solid: uint8[S, N, N]; 0 free, 1 wall, >= 2 obstacle colour.
         region: uint8[S, N, N]; room id of free cells (0 on solid cells).
-        fields: f32 or f16[F, N, N]; geodesic distance (m) to each field's goal, 1e3 where
+        fields: f32 or f16[F, N + 1, N + 1]; geodesic distance (m) from each lattice vertex
+            to each field's goal (:mod:`g2p_envs.pointnav.geodesic`), 1e3 where
             unreachable.
         palette: :class:`raycast.Palette` with a leading scene axis on every leaf.
         train, val, test: :class:`EpisodeTable` per split.
@@ -80,6 +83,7 @@ class PointNavParams(struct.PyTreeNode):
     """
 
     nav: jax.Array
+    nav_sums: jax.Array
     solid: jax.Array
     region: jax.Array
     fields: jax.Array
@@ -119,6 +123,38 @@ class PointNavState(struct.PyTreeNode):
     prev_distance: jax.Array
     path_length: jax.Array
     d0: jax.Array
+
+
+# Redraws of one val/test scene before giving up on making it differ from the train scenes.
+_MAX_REDRAWS = 1000
+
+
+def split_scenes(cfg: PointNavConfig) -> dict[str, list[tuple[scenes.Scene, np.random.Generator]]]:
+    """Every split's scenes (``cfg.num_<split>_scenes`` each), with the generator each was drawn
+    from (its episodes are drawn from it next). Scene k of a split draws from the seed stream
+    ``[seed, split code, k]``; a val or test scene whose layout is within
+    ``cfg.min_layout_difference`` of a train scene's (:func:`scenes.layout_difference`) is
+    redrawn from ``[seed, split code, k, attempt]``."""
+    out: dict[str, list] = {}
+    train_solid = None
+    for split in SPLITS:
+        count = getattr(cfg, f"num_{split}_scenes")
+        out[split] = []
+        for k in range(count):
+            for attempt in range(_MAX_REDRAWS):
+                stream = [cfg.seed, _SPLIT_CODES[split], k] + ([attempt] if attempt else [])
+                rng = np.random.default_rng(stream)
+                scene = scenes.generate_scene(rng, cfg)
+                if train_solid is None or len(train_solid) == 0 or scenes.layout_difference(
+                        scene.solid, train_solid).min() >= cfg.min_layout_difference:
+                    break
+            else:
+                raise RuntimeError(f"{split} scene {k}: no layout differs from every train "
+                                   f"scene in {cfg.min_layout_difference:.0%} of its cells")
+            out[split].append((scene, rng))
+        if split == "train":
+            train_solid = np.stack([s.solid for s, _ in out["train"]]) if count else None
+    return out
 
 
 def _split_sizes(total: int, parts: int) -> list[int]:
@@ -190,12 +226,12 @@ class PointNav(Env[PointNavState, PointNavParams]):
             goals = max(1, cfg.eval_goals_per_scene)
             plan.append((split, count, goals, None, sizes))
 
-        # 1) scenes and candidate goals, each scene with its own seed stream (disjoint splits).
+        # 1) scenes (val and test layouts unlike any train one) and candidate goals.
+        drawn = split_scenes(cfg)
         all_scenes, rngs, cand, cand_owner, needed = [], [], [], [], []
         for split, count, goals, _, sizes in plan:
             for k in range(count):
-                rng = np.random.default_rng([cfg.seed, _SPLIT_CODES[split], k])
-                scene = scenes.generate_scene(rng, cfg)
+                scene, rng = drawn[split][k]
                 want = goals if sizes[k] is None else min(goals, sizes[k])
                 goal_cells = episodes.candidate_goals(
                     rng, scene.nav, cfg.cell_m, want + _SPARE_GOALS, cfg.min_island_radius_m
@@ -277,6 +313,7 @@ class PointNav(Env[PointNavState, PointNavParams]):
         )
         return PointNavParams(
             nav=jnp.asarray(navs),
+            nav_sums=jnp.asarray(np.stack([blocked_sums(nav) for nav in navs])),
             solid=jnp.asarray(np.stack([s.solid for s in all_scenes])),
             region=jnp.asarray(np.stack([s.region for s in all_scenes])),
             fields=jnp.asarray(field_arr),
@@ -326,9 +363,12 @@ class PointNav(Env[PointNavState, PointNavParams]):
             raise ValueError(f"unknown split {split!r}; splits are {SPLITS}")
         return getattr(params, split)
 
-    def distance(self, params: PointNavParams, field: jax.Array, pos: jax.Array) -> jax.Array:
-        """Geodesic distance f32[] (m) of pos f32[2] to the goal of distance field ``field``."""
-        return geodesic_at(params.fields[field], pos, self.cfg.cell_m)
+    def distance(self, params: PointNavParams, scene: jax.Array, field: jax.Array,
+                 goal: jax.Array, pos: jax.Array) -> jax.Array:
+        """Geodesic distance f32[] (m) of pos f32[2] to ``goal`` f32[2], the goal of distance
+        field ``field`` in scene ``scene``."""
+        return geodesic_at(params.fields[field], params.nav_sums[scene], pos, goal,
+                           self.cfg.cell_m)
 
     def _nav_at(self, params: PointNavParams, scene: jax.Array):
         return lambda ix, iy: params.nav[scene, ix, iy]
@@ -356,7 +396,8 @@ class PointNav(Env[PointNavState, PointNavParams]):
         field = jnp.asarray(field, jnp.int32)
         # d0 and the running distance come from the same function step uses, so the first
         # progress reward is exact.
-        d0 = self.distance(params, field, pos)
+        goal = jnp.asarray(goal, jnp.float32)
+        d0 = self.distance(params, scene, field, goal, pos)
         state = PointNavState(
             scene=jnp.asarray(scene, jnp.int32),
             field=field,
@@ -433,7 +474,7 @@ class PointNav(Env[PointNavState, PointNavParams]):
         turn = jnp.where(a == TURN_LEFT, 1.0, jnp.where(a == TURN_RIGHT, -1.0, 0.0))
         new_heading = dynamics.wrap_angle(heading + turn * params.turn_rad)
 
-        dist = self.distance(params, state.field, new_pos)
+        dist = self.distance(params, state.scene, state.field, state.goal, new_pos)
         stop = a == STOP
         success = stop & (dist < params.success_distance)
         t = state.t + 1
@@ -531,11 +572,12 @@ class PointNav(Env[PointNavState, PointNavParams]):
         free = inside & params.nav[state.scene, ij[..., 0], ij[..., 1]]
         clear = jnp.all(free, axis=1)  # [H]
         ends = pts[:, -1]
-        reach = jax.vmap(lambda q: self.distance(params, state.field, q))(ends)
+        reach = jax.vmap(lambda q: self.distance(params, state.scene, state.field, state.goal,
+                                                 q))(ends)
         turns = jnp.minimum(k, self.num_headings - k)
         cost = jnp.where(clear, reach, 2 * UNREACHABLE) + 1e-3 * turns
         best = jnp.argmin(cost)
-        here = self.distance(params, state.field, pos)
+        here = self.distance(params, state.scene, state.field, state.goal, pos)
         turn_action = jnp.where(best <= self.num_headings // 2, TURN_LEFT, TURN_RIGHT)
         move = jnp.where(best == 0, MOVE_FORWARD, turn_action)
         action = jnp.where(here < params.success_distance - 0.05, STOP, move)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from g2p_envs.pointnav.geodesic import geodesic_at_np
+from g2p_envs.pointnav.geodesic import blocked_sums, geodesic_at_np
 from g2p_envs.pointnav.scenes import components
 
 
@@ -69,8 +69,8 @@ def accept_starts(
     if len(cells) > max_candidates:
         cells = cells[rng.choice(len(cells), size=max_candidates, replace=False)]
     pos = (cells + rng.uniform(0.01, 0.99, size=cells.shape)) * cell
-    d0 = geodesic_at_np(field, pos, cell)
     goal = (goal_cell + 0.5) * cell
+    d0 = geodesic_at_np(field, blocked_sums(nav), pos, goal, cell)
     euclid = np.maximum(np.hypot(*(pos - goal).T), 1e-6)
     ratio = d0 / euclid
     keep = (d0 >= min_geo) & (d0 <= max_geo)

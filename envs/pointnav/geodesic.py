@@ -1,18 +1,21 @@
-"""Geodesic distance on the navigable occupancy grid, in JAX.
+"""Geodesic distance on the navigable cells, in JAX: the continuous shortest path of the agent's
+centre through the union of navigable cells (squares), to within a fraction of a percent.
 
-Graph: navigable cells, 8-connected; orthogonal moves cost ``cell``, diagonal moves
-``sqrt(2) * cell`` and need both orthogonal neighbours navigable (no cutting corners).
+A shortest path in a union of squares is straight except where it bends round a corner of the
+region, and every corner is a vertex of the cell lattice. So distances live on the lattice
+*vertices* (a field is f32[N + 1, M + 1] for N x M cells): :func:`distance_field` solves
+``D[v] = min(D[v], D[v + o] + |o| cell)`` to its fixed point (Bellman-Ford, vectorised over
+vertices) for the lattice offsets ``o`` of every direction (dx, dy) with gcd 1 and
+max(|dx|, |dy|) <= :data:`SEGMENT_REACH`, where the segment from v to v + o stays in the region
+(every cell whose interior it crosses navigable; along a cell edge, a cell on either side). The
+directions are at most 14 degrees apart, so a straight stretch is overestimated by at most
+1 / cos(7 deg) - 1 = 0.75% (an 8-connected cell graph overestimates by up to 8.2%, 6% on
+average). Only used at construction (a ``while_loop`` is fine there).
 
-:func:`distance_fields` computes exact single-source distances to many goals at once (vmapped). It
-solves the Bellman fixed point ``D = min(D, min_nb(D[nb] + w))`` by Gauss-Seidel *sweeps* rather
-than synchronous (Jacobi) relaxation: a sweep scans the rows in order and, inside each row, closes
-the 1-D horizontal paths with a min-plus associative scan, so one sweep settles every path that is
-monotone in the row index. Four sweeps (down, up, left, right) form a round; rounds repeat until
-nothing changes, which takes a handful of rounds instead of the hundreds of Jacobi iterations a
-path length in cells would need. Only used at construction (a ``while_loop`` is fine there).
-
-:func:`geodesic_at` reads the distance of a continuous position from a field (one 6x6 gather,
-cheap enough for every step).
+:func:`geodesic_at` reads the distance of a continuous position: the straight line to the goal
+when the position sees it, else the best of the nearby vertices it sees (one small gather, cheap
+enough for every step). "Sees" is a conservative test: the rectangle of cells between the
+position's cell and the other point's is all navigable, so no distance ever cuts a corner.
 """
 
 from __future__ import annotations
@@ -21,124 +24,118 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-# Value of unreachable cells (and of non-navigable cells) in the stored fields: large but finite,
-# so differences of distances never produce inf/nan.
+# Value of unreachable vertices (and of vertices touching no navigable cell) in the stored
+# fields: large but finite, so differences of distances never produce inf/nan.
 UNREACHABLE = 1e3
 # Internal "infinity" of the relaxation, far above any real distance.
 _INF = 1e6
+# Longest lattice step (cells along each axis) of the relaxation; see the module docstring.
+SEGMENT_REACH = 4
 
 
-def _shift_down(x: jax.Array, fill) -> jax.Array:
-    """y[i] = x[i - 1] along axis 0 (y[0] = fill)."""
-    return jnp.concatenate([jnp.full_like(x[:1], fill), x[:-1]], axis=0)
-
-
-def _shift_cols(x: jax.Array, k: int, fill) -> jax.Array:
-    """y[..., j] = x[..., j - k] for k = +-1 (out of range -> fill)."""
-    pad = jnp.full_like(x[..., :1], fill)
-    if k == 1:
-        return jnp.concatenate([pad, x[..., :-1]], axis=-1)
-    return jnp.concatenate([x[..., 1:], pad], axis=-1)
-
-
-def _min_plus_prefix(w: jax.Array, d: jax.Array) -> jax.Array:
-    """out[j] = min_{k <= j} d[k] + w[k+1] + ... + w[j], by an associative scan.
-
-    Element (w, d) stands for the map x -> min(d, x + w); composing maps is associative, and the
-    prefix composition applied to +inf is the prefix closure. w, d: f32[M] -> f32[M].
-    """
-
-    def combine(a, b):
-        wa, da = a
-        wb, db = b
-        return wa + wb, jnp.minimum(db, da + wb)
-
-    _, out = jax.lax.associative_scan(combine, (w, d))
+def _segments(reach: int) -> list[tuple[tuple[int, int], list[tuple[int, int]], bool]]:
+    """``[(offset, cells, along_edge)]`` for every primitive lattice offset with max(|dx|,
+    |dy|) <= reach: the cells (offsets of their lower-left vertex from the segment's start) whose
+    interior the segment crosses, all of which must be navigable; for an axis step
+    (``along_edge``) the two cells on either side of the edge, one of which must be."""
+    out = []
+    t = np.linspace(0.0, 1.0, 4001)[1:-1]
+    for dx in range(-reach, reach + 1):
+        for dy in range(-reach, reach + 1):
+            if (dx, dy) == (0, 0) or np.gcd(abs(dx), abs(dy)) != 1:
+                continue
+            if dx == 0 or dy == 0:
+                cells = ([(min(dx, 0), 0), (min(dx, 0), -1)] if dy == 0
+                         else [(0, min(dy, 0)), (-1, min(dy, 0))])
+                out.append(((dx, dy), cells, True))
+                continue
+            pts = np.outer(t, [dx, dy])
+            # Samples on a lattice line belong to no cell interior (the segment only crosses it).
+            interior = (np.abs(pts - np.round(pts)) > 1e-9).all(-1)
+            cells = sorted(set(map(tuple, np.floor(pts[interior]).astype(int).tolist())))
+            out.append(((dx, dy), cells, False))
     return out
 
 
-def _close_row(d: jax.Array, h_cost: jax.Array) -> jax.Array:
-    """Shortest paths inside one row: left-to-right then right-to-left closure.
-
-    d: f32[M]; h_cost: f32[M], h_cost[j] = cost of the edge (j-1, j) (_INF if absent).
-    """
-    d = _min_plus_prefix(h_cost, d)
-    # Reversed index r = M-1-j; the edge entering r from r-1 is the edge (j, j+1) = h_cost[j+1].
-    w_rev = jnp.concatenate([jnp.full_like(h_cost[:1], _INF), h_cost[::-1][:-1]])
-    return _min_plus_prefix(w_rev, d[::-1])[::-1]
+_SEGMENTS = _segments(SEGMENT_REACH)
 
 
-def _sweep(dist: jax.Array, nav: jax.Array, cell: float) -> jax.Array:
-    """One Gauss-Seidel sweep over rows in increasing index. dist f32[N, M], nav bool[N, M]."""
-    diag = float(np.sqrt(2.0)) * cell
-    up = _shift_down(nav, False)  # nav of the cell one row before
-    # Edges into (i, j) from the previous row; diagonals need both orthogonal cells navigable.
-    vert = nav & up
-    from_left = nav & up & _shift_cols(up, 1, False) & _shift_cols(nav, 1, False)
-    from_right = nav & up & _shift_cols(up, -1, False) & _shift_cols(nav, -1, False)
-    h_cost = jnp.where(nav & _shift_cols(nav, 1, False), cell, _INF)
-
-    def body(prev, xs):
-        d, v, fl, fr, h = xs
-        cand = jnp.minimum(d, jnp.where(v, prev + cell, _INF))
-        cand = jnp.minimum(cand, jnp.where(fl, _shift_cols(prev, 1, _INF) + diag, _INF))
-        cand = jnp.minimum(cand, jnp.where(fr, _shift_cols(prev, -1, _INF) + diag, _INF))
-        row = _close_row(cand, h)
-        return row, row
-
-    init = jnp.full(dist.shape[1:], _INF, dist.dtype)
-    _, out = jax.lax.scan(body, init, (dist, vert, from_left, from_right, h_cost))
-    return out
-
-
-def _round(dist: jax.Array, nav: jax.Array, cell: float) -> jax.Array:
-    """Four sweeps, one per direction (rows down, columns, rows up, columns back)."""
-    if dist.shape[0] == dist.shape[1]:
-        # Square maps: sweep, rotate by 90 degrees, four times; one compiled sweep serves all
-        # four directions (a quarter of the compile time of four distinct sweeps).
-        def body(_, carry):
-            d, v = carry
-            d = _sweep(d, v, cell)
-            return jnp.rot90(d), jnp.rot90(v)
-
-        dist, _ = jax.lax.fori_loop(0, 4, body, (dist, nav))
-        return dist
-    dist = _sweep(dist, nav, cell)
-    dist = _sweep(dist[::-1], nav[::-1], cell)[::-1]
-    dist_t, nav_t = dist.T, nav.T
-    dist_t = _sweep(dist_t, nav_t, cell)
-    dist_t = _sweep(dist_t[::-1], nav_t[::-1], cell)[::-1]
-    return dist_t.T
+def _flat(shape: tuple[int, int], offsets, pad: int) -> np.ndarray:
+    """int32[K, (N + 1) * (M + 1)]: for every vertex v of an N x M cell map and offset o, the
+    flat index of v + o in an array of shape ``(N + 1 + 2 pad, M + 1 + 2 pad)`` whose
+    ``[pad:, pad:]`` corner is the unpadded one (indices stay inside for |o| <= pad)."""
+    n, m = shape[0] + 1, shape[1] + 1
+    i, j = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
+    width = m + 2 * pad
+    return np.stack([((i + pad + di) * width + j + pad + dj).reshape(-1)
+                     for di, dj in offsets]).astype(np.int32)
 
 
 def distance_field(nav: jax.Array, goal: jax.Array, cell: float) -> jax.Array:
-    """Exact geodesic distance from every cell to ``goal``.
+    """Geodesic distance from every lattice vertex to the centre of cell ``goal``.
 
     Args:
         nav: bool[N, M]; navigable cells.
-        goal: int32[2]; goal cell (i, j). If it is not navigable every cell is unreachable.
+        goal: int32[2]; goal cell (i, j). If it is not navigable every vertex is unreachable.
         cell: cell size in metres (static).
 
     Returns:
-        f32[N, M]; metres; UNREACHABLE (1e3) on unreachable and non-navigable cells.
+        f32[N + 1, M + 1]; metres (vertex (i, j) is the point (i, j) * cell);
+        UNREACHABLE on unreachable vertices and on those touching no navigable cell.
     """
-    dist = jnp.full(nav.shape, _INF, jnp.float32)
-    dist = dist.at[goal[0], goal[1]].set(jnp.where(nav[goal[0], goal[1]], 0.0, _INF))
+    n, m = nav.shape
+    pad = SEGMENT_REACH + 1
+    nav_pad = jnp.pad(nav, pad, constant_values=False).reshape(-1)  # cells, padded
+    # Cell (i, j) has lower-left vertex (i, j): in the padded cell array it sits at the padded
+    # vertex index, so one vertex-index table serves cells too (cells one wider, see below).
+    cell_width = m + 2 * pad
 
-    def cond(carry):
-        return carry[1]
+    def cells_at(offsets):
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(m + 1), indexing="ij")
+        return jnp.asarray(np.stack([((i + pad + di) * cell_width + j + pad + dj).reshape(-1)
+                                     for di, dj in offsets]).astype(np.int32))
+
+    corners = nav_pad[cells_at([(0, 0), (-1, 0), (0, -1), (-1, -1)])]  # [4, V]
+    # A vertex where only two diagonal cells are navigable is a pinch the agent cannot pass
+    # (its moves never cut a corner): no path may bend there.
+    pinch = (corners[0] & corners[3] & ~corners[1] & ~corners[2]) | (
+        corners[1] & corners[2] & ~corners[0] & ~corners[3])
+    node = corners.any(axis=0) & ~pinch
+    ok = []
+    for (di, dj), cells, along_edge in _SEGMENTS:
+        free = nav_pad[cells_at(cells)]
+        seg = free.any(axis=0) if along_edge else free.all(axis=0)
+        # The far end must be a vertex of the map touching a navigable cell, too.
+        far = jnp.pad(node.reshape(n + 1, m + 1), pad, constant_values=False).reshape(-1)
+        ok.append(seg & node & far[jnp.asarray(_flat((n, m), [(di, dj)], pad)[0])])
+    ok = jnp.stack(ok)  # [O, V]
+    ends = jnp.asarray(_flat((n, m), [o for o, _, _ in _SEGMENTS], pad))  # [O, V] padded
+    costs = jnp.asarray([float(np.hypot(*o)) * cell for o, _, _ in _SEGMENTS], jnp.float32)
+
+    # Start: the straight line from the goal (its cell's centre) to every vertex it sees, i.e.
+    # whose rectangle of cells with the goal cell is all navigable (the segment stays inside).
+    goal = goal.astype(jnp.int32)
+    vert = jnp.stack(jnp.meshgrid(jnp.arange(n + 1), jnp.arange(m + 1), indexing="ij"), -1)
+    near = jnp.clip(vert - (vert > goal), 0, jnp.array([n - 1, m - 1]))
+    sees = _rect_free(blocked_sums(nav), goal, near)
+    straight = jnp.sqrt((((vert - goal - 0.5) * cell) ** 2).sum(-1))
+    start = jnp.where(sees & nav[goal[0], goal[1]], straight, _INF).astype(jnp.float32)
 
     def body(carry):
         d, _ = carry
-        new = _round(d, nav, cell)
-        return new, jnp.any(new < d)
+        padded = jnp.pad(d.reshape(n + 1, m + 1), pad, constant_values=_INF).reshape(-1)
+        cand = jnp.where(ok, padded[ends] + costs[:, None], _INF).min(axis=0)
+        new = jnp.minimum(d, cand)
+        return new, jnp.any(new < d - 1e-6)
 
-    dist, _ = jax.lax.while_loop(cond, body, (dist, jnp.array(True)))
+    dist, _ = jax.lax.while_loop(lambda c: c[1], body, (start.reshape(-1), jnp.array(True)))
+    dist = jnp.where(node, dist, _INF).reshape(n + 1, m + 1)
     return jnp.where(dist < UNREACHABLE, dist, UNREACHABLE)
 
 
 def distance_fields(nav: jax.Array, goals: jax.Array, cell: float) -> jax.Array:
-    """Batched :func:`distance_field`. nav bool[F, N, M], goals int32[F, 2] -> f32[F, N, M]."""
+    """Batched :func:`distance_field`. nav bool[F, N, M], goals int32[F, 2] ->
+    f32[F, N + 1, M + 1]."""
     return jax.vmap(distance_field, in_axes=(0, 0, None))(nav, goals, cell)
 
 
@@ -153,11 +150,12 @@ def compute_fields(
         navs: bool[F, N, M]; goals: int[F, 2].
 
     Returns:
-        float32[F, N, M] numpy array.
+        float32[F, N + 1, M + 1] numpy array.
     """
     count = len(goals)
+    vertices = (navs.shape[1] + 1, navs.shape[2] + 1)
     if count == 0:
-        return np.zeros((0,) + navs.shape[1:], np.float32)
+        return np.zeros((0, *vertices), np.float32)
     chunk = min(chunk, count)
     fn = jax.jit(distance_fields, static_argnums=2)
     out = []
@@ -173,71 +171,73 @@ def compute_fields(
     return np.concatenate(out)
 
 
-# Half-width (cells) of the neighbourhood searched around each of the four cells surrounding a
-# position. Two cells make the distance exactly Euclidean up to 0.15-0.2 m from the goal while the
-# search (at most 3 cells from the position's cell) cannot reach across a 0.2 m wall: nav cells on
-# its two sides are 5 cells apart (2 wall cells + 1 inflated cell on each side).
+# The vertices a position reads: those of the cells within this many cells of its own.
 _REACH = 2
 
 
-def _neighbourhood_mins(values: jax.Array) -> jax.Array:
-    """Minima of the four (2R+1)^2 sub-blocks of a (2R+2)^2 block, [2, 2]."""
-    k = 2 * _REACH + 1
-    return jnp.stack(
-        [jnp.stack([values[a : a + k, b : b + k].min() for b in (0, 1)]) for a in (0, 1)]
-    )
+def blocked_sums(nav):
+    """int32[N + 1, M + 1]: 2-D prefix sums of the blocked cells of ``nav`` (bool[N, M], numpy
+    or jax), so that any rectangle of cells is tested for walls with four lookups."""
+    xp = jnp if isinstance(nav, jax.Array) else np
+    sums = (~nav).astype(xp.int32).cumsum(0).cumsum(1)
+    return xp.pad(sums, ((1, 0), (1, 0)))
 
 
-def geodesic_at(field: jax.Array, pos: jax.Array, cell: float) -> jax.Array:
-    """Geodesic distance of a continuous position, continuous in ``pos``.
+def _rect_free(sums, a, b):
+    """bool[...]: the rectangle of cells between cells ``a`` and ``b`` (int[..., 2], inside
+    the map) holds no blocked cell, so a straight segment between any points of the two cells
+    stays on navigable cells (the rectangle is convex)."""
+    xp = jnp if isinstance(sums, jax.Array) else np
+    lo, hi = xp.minimum(a, b), xp.maximum(a, b) + 1
+    total = (sums[hi[..., 0], hi[..., 1]] - sums[lo[..., 0], hi[..., 1]]
+             - sums[hi[..., 0], lo[..., 1]] + sums[lo[..., 0], lo[..., 1]])
+    return total == 0
 
-    For each of the four cells whose centres surround ``pos``, m_c = min over the cells c' within
-    2 cells of c of ``D[c'] + |pos - centre(c')|`` (continuous, being a minimum over a fixed set);
-    the result blends the four m_c bilinearly, so it stays continuous when the set of surrounding
-    cells changes (the leaving cells have weight 0 there). Since D >= Euclidean distance and goals
-    sit on cell centres, it equals the Euclidean distance to the goal within about 0.15 m of it.
+
+def _geodesic(xp, field, sums, pos, goal, cell):
+    """The body of :func:`geodesic_at` and its numpy twin (array module ``xp``), for
+    positions ``pos`` [..., 2] and goals ``goal`` [..., 2]."""
+    n, m = field.shape[0] - 1, field.shape[1] - 1
+    own = xp.clip(xp.floor(pos / cell).astype(xp.int32), 0, xp.asarray([n - 1, m - 1]))
+    offs = xp.arange(-_REACH, _REACH + 2)
+    rel = xp.stack(xp.broadcast_arrays(offs[:, None], offs[None, :]), -1).reshape(-1, 2)
+    vert = xp.clip(own[..., None, :] + rel, 0, xp.asarray([n, m]))  # [..., 36, 2]
+    # Beside each vertex, the cell nearest to the position's own: the segment from the
+    # position to the vertex stays in the rectangle between the two cells.
+    near = xp.clip(vert - (vert > own[..., None, :]), 0, xp.asarray([n - 1, m - 1]))
+    seen = _rect_free(sums, own[..., None, :], near)
+    d = field[vert[..., 0], vert[..., 1]].astype(xp.float32)
+    gap = xp.sqrt(((vert * cell - pos[..., None, :]) ** 2).sum(-1))
+    via = xp.where(seen & (d < UNREACHABLE), d + gap, UNREACHABLE).min(-1)
+    goal_cell = xp.clip(xp.floor(goal / cell).astype(xp.int32), 0, xp.asarray([n - 1, m - 1]))
+    straight = xp.sqrt(((pos - goal) ** 2).sum(-1))
+    sees_goal = _rect_free(sums, own, goal_cell)
+    return xp.minimum(xp.where(sees_goal, straight, UNREACHABLE), via)
+
+
+def geodesic_at(field: jax.Array, sums: jax.Array, pos: jax.Array, goal: jax.Array,
+                cell: float) -> jax.Array:
+    """Geodesic distance from a continuous position to the goal.
 
     Args:
-        field: f32 or f16[N, M]; a distance field (UNREACHABLE off the navigable cells).
-        pos: f32[2]; metres.
+        field: f32 or f16[N + 1, M + 1]; the goal's distance field (:func:`distance_field`).
+        sums: int32[N + 1, M + 1]; :func:`blocked_sums` of the cells it was computed on.
+        pos: f32[2]; metres, in a navigable cell.
+        goal: f32[2]; the goal (the centre of the field's goal cell), metres.
         cell: cell size in metres (static).
 
     Returns:
-        f32[]; metres, at most UNREACHABLE.
+        f32[]; metres, at most UNREACHABLE: ``|pos - goal|`` when the position sees the goal
+        (the rectangle of cells between theirs is free), else the minimum over the vertices of
+        the cells within 2 of its own that it sees of ``D[v] + |pos - v|``.
     """
-    n, m = field.shape
-    rel = pos / cell - 0.5
-    base = jnp.floor(rel).astype(jnp.int32)  # lower-left of the four surrounding cell centres
-    offs = jnp.arange(-_REACH, _REACH + 2)
-    ii = jnp.clip(base[0] + offs, 0, n - 1)[:, None]
-    jj = jnp.clip(base[1] + offs, 0, m - 1)[None, :]
-    gap = jnp.sqrt(((ii + 0.5) * cell - pos[0]) ** 2 + ((jj + 0.5) * cell - pos[1]) ** 2)
-    mins = _neighbourhood_mins(field[ii, jj].astype(jnp.float32) + gap)
-    frac = rel - base
-    wx = jnp.stack([1.0 - frac[0], frac[0]])
-    wy = jnp.stack([1.0 - frac[1], frac[1]])
-    return jnp.minimum(wx @ mins @ wy, UNREACHABLE)
+    return _geodesic(jnp, field, sums, pos, goal, cell)
 
 
-def geodesic_at_np(field: np.ndarray, pos: np.ndarray, cell: float) -> np.ndarray:
-    """Numpy twin of :func:`geodesic_at` for many positions: field [N, M], pos f[K, 2] -> f32[K]."""
-    n, m = field.shape
-    rel = pos / cell - 0.5
-    base = np.floor(rel).astype(np.int64)
-    frac = rel - base
-    k = 2 * _REACH + 1
-    offs = np.arange(-_REACH, _REACH + 2)
-    ii = np.clip(base[:, :1] + offs, 0, n - 1)[:, :, None]  # [K, B, 1]
-    jj = np.clip(base[:, 1:] + offs, 0, m - 1)[:, None, :]  # [K, 1, B]
-    gap = np.hypot(
-        (ii + 0.5) * cell - pos[:, 0, None, None], (jj + 0.5) * cell - pos[:, 1, None, None]
-    )
-    values = field[ii, jj].astype(np.float64) + gap
-    out = np.zeros(len(pos))
-    for a in (0, 1):
-        for b in (0, 1):
-            block = values[:, a : a + k, b : b + k].min(axis=(1, 2))
-            wa = frac[:, 0] if a else 1.0 - frac[:, 0]
-            wb = frac[:, 1] if b else 1.0 - frac[:, 1]
-            out += wa * wb * block
-    return np.minimum(out, UNREACHABLE).astype(np.float32)
+def geodesic_at_np(field: np.ndarray, sums: np.ndarray, pos: np.ndarray, goal: np.ndarray,
+                   cell: float) -> np.ndarray:
+    """Numpy twin of :func:`geodesic_at` for many positions: field [N + 1, M + 1], sums
+    [N + 1, M + 1], pos f[K, 2], goal f[2] -> f32[K]."""
+    pos = np.asarray(pos, np.float64)
+    goal = np.broadcast_to(np.asarray(goal, np.float64), pos.shape)
+    return _geodesic(np, field, sums, pos, goal, cell).astype(np.float32)

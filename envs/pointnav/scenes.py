@@ -163,6 +163,12 @@ def _cells(axis: int, s: int, e: int, a: int, b: int) -> tuple[slice, slice]:
     return (slice(s, e), slice(a, b)) if axis == 0 else (slice(a, b), slice(s, e))
 
 
+def layout_difference(solid: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """Share of cells f64[K] in which the solid layout ``solid`` ([N, N]) differs from each of
+    ``others`` ([K, N, N]) (solid vs free; furniture colours do not count)."""
+    return ((solid > 0)[None] != (others > 0)).mean(axis=(1, 2))
+
+
 def generate_scene(rng: np.random.Generator, cfg: PointNavConfig) -> Scene:
     """One random floorplan for ``cfg``; deterministic given ``rng`` (retries until connected)."""
     for _ in range(100):

@@ -19,10 +19,11 @@ from g2p_envs.pointnav import (
     TURN_LEFT,
     TURN_RIGHT,
     PointNav,
-    PointNavConfig,
+    dynamics,
 )
 from g2p_envs.pointnav import episodes as episodes_lib
-from g2p_envs.pointnav.geodesic import compute_fields, geodesic_at_np
+from g2p_envs.pointnav.env import split_scenes
+from g2p_envs.pointnav.geodesic import blocked_sums, compute_fields, geodesic_at_np
 from g2p_envs.pointnav.scenes import inflate
 from g2p_envs.testing import check_env
 
@@ -60,6 +61,7 @@ def crafted(walls=()):
     nav = inflate(solid > 0, env.cfg.cell_m, env.cfg.agent_radius_m)
     params = params.replace(
         nav=params.nav.at[0].set(nav),
+        nav_sums=params.nav_sums.at[0].set(blocked_sums(nav)),
         solid=params.solid.at[0].set(solid),
         region=params.region.at[0].set(np.where(solid > 0, 0, 1).astype(np.uint8)),
     )
@@ -200,21 +202,27 @@ def test_turns(action, sign):
     assert np.all(np.asarray(traj[-1][0].pos) == np.asarray(state.pos))  # turning never moves
 
 
-def test_sliding_along_a_wall():
+@pytest.mark.parametrize("heading_deg", [45.0, 90.0, 60.0])
+def test_forward_moves_reach_the_wall_and_slide_along_it(heading_deg):
     # A horizontal wall (constant y) across the room at cells j = 20, 21 (y in [2.0, 2.2)).
     env, params, nav = crafted(walls=[(slice(None), slice(20, 22))])
     params, goal = with_goal(env, params, nav, (10, 10))
-    y_max = 1.9  # navigable cells end at j = 18 (cell 19 is within the agent radius)
-    state, _ = jitted("init_state")(params, 0, 0, jnp.array([0.6, 1.6]), math.pi / 4, goal)
+    y_wall = 1.9  # navigable cells end at j = 18 (cell 19 is within the agent radius)
+    heading = math.radians(heading_deg)
+    state, _ = jitted("init_state")(params, 0, 0, jnp.array([0.6, 1.6]), heading, goal)
     traj = run_actions(env, params, state, [MOVE_FORWARD] * 8)
     pos = np.array([np.asarray(s.pos[0]) for s, _ in traj])
-    assert np.all(pos[:, 1] < y_max)
-    # After contact the agent keeps the x component of every sub-step: 0.25 cos(45 deg) a step.
-    contact = np.flatnonzero(pos[:, 1] > y_max - 0.05)[0]
-    assert contact <= 2
-    dx = np.diff(pos[contact:, 0])
-    np.testing.assert_allclose(dx, 0.25 * math.cos(math.pi / 4), atol=1e-5)
-    assert np.ptp(pos[contact:, 1]) == 0.0
+    # Exact geometry: the move along the wall is never blocked; across it the agent goes up to
+    # the navigable cells' edge (less the gap) and stays there.
+    k = np.arange(1, 9)
+    want_x = 0.6 + 0.25 * k * math.cos(heading)
+    free_y = 1.6 + 0.25 * k * math.sin(heading)
+    np.testing.assert_allclose(pos[:, 0], want_x, atol=2e-6)
+    # Up to the wall, within the gap left there (a move that ends on the edge itself stays in
+    # the last cell by float rounding).
+    np.testing.assert_allclose(pos[:, 1], np.minimum(free_y, y_wall), atol=dynamics.WALL_GAP_M
+                               + 2e-6)
+    assert (pos[:, 1] < y_wall).all() and pos[-1, 1] > y_wall - 2e-4
 
 
 def test_never_inside_obstacles_over_long_random_rollouts():
@@ -387,7 +395,7 @@ def test_episode_tables_follow_the_generator_rules():
     params = env.default_params
     cfg = env.cfg
     nav = np.asarray(params.nav)
-    distance = jax.jit(jax.vmap(env.distance, in_axes=(None, 0, 0)))
+    distance = jax.jit(jax.vmap(env.distance, in_axes=(None, 0, 0, 0, 0)))
     for split in ("train", "val", "test"):
         table = jax.tree.map(np.asarray, getattr(params, split))
         scene, start, goal = table.scene, table.start, table.goal
@@ -396,7 +404,8 @@ def test_episode_tables_follow_the_generator_rules():
         g = np.floor(goal / cfg.cell_m).astype(int)
         assert np.all(nav[scene, g[:, 0], g[:, 1]])
         np.testing.assert_allclose(goal, (g + 0.5) * cfg.cell_m, atol=1e-6)  # cell centres
-        d0 = np.asarray(distance(params, jnp.asarray(table.field), jnp.asarray(start)))
+        d0 = np.asarray(distance(params, jnp.asarray(scene), jnp.asarray(table.field),
+                                 jnp.asarray(goal), jnp.asarray(start)))
         np.testing.assert_allclose(d0, table.d0, atol=1e-3)
         assert np.all((d0 >= cfg.min_geodesic_m - 1e-3) & (d0 <= cfg.max_geodesic_m))
         assert np.all(np.abs(table.heading) <= math.pi)
@@ -429,7 +438,7 @@ def test_straight_episodes_are_thinned_like_habitat():
     cells = np.argwhere(nav)
     for _ in range(20):
         pos = (cells + rng.uniform(0.01, 0.99, cells.shape)) * cell
-        d = geodesic_at_np(field, pos, cell)
+        d = geodesic_at_np(field, blocked_sums(nav), pos, (goal + 0.5) * cell, cell)
         r = d / np.hypot(*(pos - (goal + 0.5) * cell).T)
         probs.append(np.where(d >= 1.0, np.clip(20 * (r - 0.98) ** 2, 0, 1), 0.0))
     expected = np.concatenate(probs).sum()
@@ -453,13 +462,22 @@ def test_splits_are_disjoint_fixed_and_deterministic():
     again = PointNav(PRESETS["test"]).default_params
     chex.assert_trees_all_equal(params.val, again.val)
     chex.assert_trees_all_equal(params.solid, again.solid)
-    # Only the val/test tables' own seeds decide them: more train scenes leave val unchanged.
-    bigger = PointNav(PointNavConfig(**{**PRESETS["test"].__dict__, "num_train_scenes": 5}))
-    bp = bigger.default_params
-    np.testing.assert_array_equal(
-        np.asarray(bp.solid)[np.asarray(bp.val.scene)], solid[np.asarray(params.val.scene)]
-    )
-    np.testing.assert_array_equal(np.asarray(bp.val.start), np.asarray(params.val.start))
+
+
+@pytest.mark.parametrize("preset", ["cpu-small", "cpu-paper-world"])
+def test_val_and_test_layouts_are_unlike_every_train_layout_over_seeds(preset):
+    # The empty one-room box (one room, no furniture) came up in val and test as a copy of a
+    # train scene; now every val/test layout differs from every train one in at least
+    # min_layout_difference of its cells.
+    for seed in range(5):
+        cfg = dataclasses.replace(PRESETS[preset], seed=seed)
+        drawn = split_scenes(cfg)
+        train = np.stack([scene.solid > 0 for scene, _ in drawn["train"]])
+        for split in ("val", "test"):
+            assert len(drawn[split]) == getattr(cfg, f"num_{split}_scenes")
+            for scene, _ in drawn[split]:
+                differ = (train != (scene.solid > 0)).mean(axis=(1, 2))  # independent count
+                assert differ.min() >= cfg.min_layout_difference, (preset, seed, split)
 
 
 # ----------------------------------------------------------------------------- views

@@ -1,8 +1,10 @@
-"""The shortest-path follower solves the val split of the tiny preset."""
+"""The shortest-path follower solves the val split of the tiny preset, and the episodes' d0 is
+the continuous shortest path (an independent oracle), so SPL is not inflated."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from exact_geodesic import exact_geodesic
 
 from g2p_envs.pointnav import PRESETS, PointNav
 
@@ -50,3 +52,25 @@ def test_oracle_succeeds_on_val():
     expected = metrics["success"] * d0 / np.maximum(d0, length)
     np.testing.assert_allclose(metrics["spl"], expected, atol=1e-4)
     np.testing.assert_allclose(metrics["path_length"], length, atol=1e-4)
+    # d0 is no longer than the path walked plus what is left: the follower stops within the
+    # success radius (so it walks less than d0 in many episodes), but with d0 the true shortest
+    # path, path + remaining distance >= d0 (with the 8-connected grid distance d0 was 6% long
+    # and this failed in most episodes).
+    assert np.mean(length + metrics["distance_to_goal"] >= d0 - 1e-4) >= 0.99
+    assert 0.97 <= metrics["spl"].mean() <= 1.0
+
+
+def test_d0_is_the_continuous_shortest_path():
+    env = PointNav(PRESETS["test"])
+    params = env.default_params
+    val = jax.tree.map(np.asarray, params.val)
+    nav = np.asarray(params.nav)
+    ratios = []
+    for field in np.unique(val.field)[::3]:
+        idx = np.flatnonzero(val.field == field)
+        exact = exact_geodesic(nav[val.scene[idx[0]]], env.cfg.cell_m, val.start[idx],
+                               val.goal[idx[0]])
+        ratios.append(val.d0[idx] / exact)
+    ratios = np.concatenate(ratios)
+    assert len(ratios) > 100
+    assert ratios.min() >= 1 - 1e-5 and np.median(ratios) <= 1.002 and ratios.max() <= 1.01

@@ -62,6 +62,7 @@ def test_mpe_section_times_ours_against_jaxmarl(tmp_path):
     assert not report["env"] and not report["train"]
 
 
+@pytest.mark.slow
 def test_profile_section_of_the_cli(tmp_path):
     report = bench.main([
         "--sections", "profile", "--world", "test", "--train-preset", "test",

@@ -71,7 +71,7 @@ def test_bad_arguments_fail_before_training(trained, tmp_path, capsys):
     out = ["--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs")]
     # The expert of another world preset.
     expert = root / "runs" / "furnmove" / "test" / "terminal" / "expert" / "seed0"
-    with pytest.raises(SystemExit, match="cannot teach furnmove: its world has "
+    with pytest.raises(SystemExit, match=r"cannot teach furnmove: its world has .*"
                        r"eval_episodes_per_room=\d+, this run's \(cpu\) has 200"):
         furnmove.main(["--preset", "cpu", "--routine", "gridtopix", "--teacher", str(expert),
                        *out])
@@ -85,7 +85,7 @@ def test_bad_arguments_fail_before_training(trained, tmp_path, capsys):
 def test_a_teacher_of_another_view_or_action_space_is_refused(monkeypatch, trained):
     root, _ = trained
     expert = experiment.load_policy(str(root / "runs" / "furnmove" / "test" / "terminal" /
-                                        "expert"))
+                                        "expert" / "seed0"))
     spec, settings = furnmove.SPEC, furnmove.SPEC.settings("test", "terminal")
     pixel = LoadedPolicy(net=expert.net, params=None, view="pixels", config=expert.config)
     monkeypatch.setattr(experiment, "load_policy", lambda path: pixel)

@@ -43,6 +43,7 @@ def _run_and_check(tmp_path, routines):
     assert os.path.getsize(os.path.join(out, "learning_curves.png")) > 10_000
 
 
+@pytest.mark.slow  # the scripts' expert runs in tests/reliability; every routine: the toy spec
 def test_expert_then_its_student_run_and_are_summarised(tmp_path):
     # GridToPix->DirectPix takes both of the pixel routines' code paths (imitation of the
     # expert, then PPO); every routine is the slow test below (each costs ~1 min of compiling).
@@ -66,6 +67,7 @@ def test_bad_arguments_are_refused(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_compute_dtype_reaches_the_run_and_guards_resume(tmp_path):
     common = ["--preset", "test", "--routine", "expert", "--steps", "256",
               "--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs"),

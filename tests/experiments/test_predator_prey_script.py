@@ -43,6 +43,7 @@ def _run_and_check(tmp_path, routines):
     assert os.path.getsize(os.path.join(out, "learning_curves.png")) > 10_000
 
 
+@pytest.mark.slow  # the scripts' expert runs in tests/reliability; every routine: the toy spec
 def test_expert_then_its_student_run_and_are_summarised(tmp_path):
     # GridToPix->DirectPix takes both pixel code paths (imitation of the expert, then PPO);
     # all four routines are the slow test below.

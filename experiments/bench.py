@@ -475,6 +475,49 @@ def guarded(fn: Callable, *args) -> dict:
         return {"error": f"{type(err).__name__}: {str(err).splitlines()[0][:300]}"}
 
 
+def task_plans(tasks: list[str], presets: list[str], assignments: list[str]
+               ) -> dict[str, tuple[str, dict]]:
+    """``{task: (world preset, task options)}`` of the tasks section from ``--task-preset``
+    (``PRESET`` for every task, ``TASK=PRESET`` for one) and ``--task-option``
+    (``TASK.NAME=VALUE``); exits with one line naming a bad entry, before anything is built."""
+    default, per_task = None, {}
+    for entry in presets:
+        task, sep, preset = entry.rpartition("=")
+        if sep:
+            per_task[task] = preset
+        else:
+            default = preset
+    options: dict[str, dict] = {name: {} for name in tasks}
+    for entry in assignments:
+        field, sep, value = entry.partition("=")
+        task, dot, option = field.partition(".")
+        if not sep or not dot or task not in options:
+            raise SystemExit(f"--task-option {entry!r}: expected TASK.NAME=VALUE with TASK one "
+                             f"of --tasks ({', '.join(tasks)})")
+        declared = {o.name: o for o in TASKS[task].options}
+        if option not in declared:
+            raise SystemExit(f"--task-option {entry!r}: {task} has options "
+                             f"{sorted(declared) or 'none'}")
+        options[task][option] = declared[option].type(value)
+    unknown = set(per_task) - set(tasks)
+    if unknown:
+        raise SystemExit(f"--task-preset: {sorted(unknown)} are not among --tasks {tasks}")
+    plans = {}
+    for name in tasks:
+        preset = per_task.get(name, default)
+        spec = TASKS[name]
+        if preset not in spec.world_presets:
+            raise SystemExit(f"--task-preset: {name} has presets {sorted(spec.world_presets)}, "
+                             f"not {preset!r}")
+        for option in spec.options:
+            message = option.check and option.check(options[name].get(option.name,
+                                                                       option.default))
+            if message:
+                raise SystemExit(f"--task-option {name}.{option.name}: {message}")
+        plans[name] = (preset, options[name])
+    return plans
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sections", nargs="+", default=["env", "train", "mpe"],
@@ -483,8 +526,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    choices=sorted(set(TASKS) - {"pointnav"}),
                    help="tasks section: the registered tasks whose env is timed per view "
                    "(PointNav is the env section's)")
-    p.add_argument("--task-preset", default="cpu",
-                   help="tasks section: the world preset of each task")
+    p.add_argument("--task-preset", nargs="+", default=["cpu"], metavar="[TASK=]PRESET",
+                   help="tasks section: the world preset of every task (PRESET) or of one "
+                   "(TASK=PRESET), e.g. furnmove=paper predator_prey=paper")
+    p.add_argument("--task-option", action="append", default=[], metavar="TASK.NAME=VALUE",
+                   help="tasks section: a task option, e.g. predator_prey.n=6 (repeatable)")
     p.add_argument("--world", default=None, choices=sorted(POINTNAV.world_presets),
                    help="PointNav world preset (default: paper, or test with --quick)")
     p.add_argument("--train-preset", default=None, choices=sorted(POINTNAV.learner_presets),
@@ -531,6 +577,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                 "positive")
     if max(args.devices) > jax.device_count():
         p.error(f"--devices {max(args.devices)}: only {jax.device_count()} devices are visible")
+    # Checked before any section runs.
+    args.task_plans = task_plans(args.tasks, args.task_preset, args.task_option)
     return args
 
 
@@ -655,16 +703,13 @@ def main(argv: list[str] | None = None) -> dict:
                     save()
 
     def tasks_section():
-        for name in args.tasks:
+        for name, (preset, options) in args.task_plans.items():
             spec = TASKS[name]
-            if args.task_preset not in spec.world_presets:
-                raise SystemExit(f"--task-preset {args.task_preset!r}: {name} has presets "
-                                 f"{sorted(spec.world_presets)}")
-            env = spec.build_env(spec.settings(args.task_preset, spec.default_reward))
+            env = spec.build_env(spec.settings(preset, spec.default_reward, options))
             structure = spec.reward_structures[spec.default_reward]
             for view, batch in itertools.product(env.view_names, args.batch_sizes):
                 row = {"task": name, "view": view, "batch": batch, "steps": args.env_steps,
-                       "preset": args.task_preset}
+                       "preset": preset, **options}
                 if view == "pixels":
                     row["image_size"] = getattr(env.cfg, "image_size", None)
                 row.update(guarded(bench_env, env, view, batch, args.env_steps, args.repeats,

@@ -5,6 +5,7 @@ on its own, and bench_report renders the committed results as they read."""
 import glob
 import json
 import os
+import re
 import sys
 
 import jax
@@ -284,3 +285,17 @@ def test_directpix_flops_do_not_depend_on_the_conv_form_or_encoder_chunks():
     assert chunked["flops_per_step"] == pytest.approx(lax_cost["flops_per_step"], rel=1e-6)
     assert (lax_cost["encode_chunks"], chunked["encode_chunks"]) == (1, 4)
     assert chunked["chunk_compiled_bytes"] > 0
+
+
+def test_the_tasks_section_takes_a_preset_and_options_per_task():
+    plans = bench.task_plans(["furnmove", "predator_prey"],
+                             ["cpu", "predator_prey=paper"], ["predator_prey.n=6"])
+    assert plans == {"furnmove": ("cpu", {}), "predator_prey": ("paper", {"n": 6})}
+    for presets, options, message in (
+            (["n6"], [], "furnmove has presets"),
+            (["cpu"], ["predator_prey.m=6"], "predator_prey has options ['n']"),
+            (["cpu"], ["pointnav.n=6"], "expected TASK.NAME=VALUE"),
+            (["cpu"], ["predator_prey.n=2"], "--task-option predator_prey.n: --n must be at "),
+            (["cpu", "football=paper"], [], "are not among --tasks")):
+        with pytest.raises(SystemExit, match=re.escape(message)):
+            bench.task_plans(["furnmove", "predator_prey"], presets, options)

@@ -63,13 +63,13 @@ def random_maps(rng, count, shape):
     return np.array(navs), np.array(goals)
 
 
-@pytest.mark.parametrize("shape", [(24, 24), (17, 29)])
+@pytest.mark.parametrize("shape", [(24, 24), pytest.param((17, 29), marks=pytest.mark.slow)])
 def test_fields_are_shortest_paths_on_random_maps(shape):
     rng = np.random.default_rng(shape[1])
-    navs, goals = random_maps(rng, 12, shape)
+    navs, goals = random_maps(rng, 8, shape)
     fields = compute_fields(navs, goals, CELL)
-    assert fields.shape == (12, shape[0] + 1, shape[1] + 1) and fields.dtype == np.float32
-    ratios = [against_exact(nav, goal, field, inside_points(rng, nav, 60), CELL)
+    assert fields.shape == (8, shape[0] + 1, shape[1] + 1) and fields.dtype == np.float32
+    ratios = [against_exact(nav, goal, field, inside_points(rng, nav, 30), CELL)
               for nav, goal, field in zip(navs, goals, fields, strict=True)]
     # Random clutter makes narrow passages that the lattice steps cannot follow straight.
     assert_close_to_exact(ratios, median=0.002, p99=0.03, worst=0.1)

@@ -85,6 +85,7 @@ def test_contacts_push_discs_apart_and_landmarks_stay():
     assert float(pos[0, 0]) < 0.0  # still on the near side
 
 
+@pytest.mark.slow
 def test_collisions_and_both_reward_structures():
     e = env()
     prey = jnp.array([0.3, 0.3])

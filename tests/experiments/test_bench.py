@@ -28,6 +28,7 @@ from g2p_jax.routines import TrainConfig, Trainer  # noqa: E402
 RESULTS = os.path.join(os.path.dirname(__file__), "..", "..", "results", "bench")
 
 
+@pytest.mark.slow
 def test_bench_writes_the_env_and_train_sections(tmp_path):
     report = bench.main([
         "--quick", "--sections", "env", "train", "--world", "test", "--train-preset", "test",

@@ -50,6 +50,7 @@ def _check_summary(root, summary, routines):
     return on_disk
 
 
+@pytest.mark.slow  # the script's expert run (the scripts' checks: tests/reliability)
 def test_the_expert_is_summarised_with_every_metric(trained):
     _check_summary(*trained, ["expert"])
 
@@ -61,6 +62,7 @@ def test_expert_and_student_are_summarised_with_every_metric(tmp_path):
     assert on_disk["routines"]["gridtopix"]["teacher"].endswith(os.path.join("expert", "seed0"))
 
 
+@pytest.mark.slow  # the script's expert run (the scripts' checks: tests/reliability)
 def test_bad_arguments_fail_before_training(trained, tmp_path, capsys):
     root, _ = trained
     for bad, message in ((["--preset", "huge"], "invalid choice: 'huge'"),
@@ -82,6 +84,7 @@ def test_bad_arguments_fail_before_training(trained, tmp_path, capsys):
     assert not (tmp_path / "results").exists()
 
 
+@pytest.mark.slow  # the script's expert run (the scripts' checks: tests/reliability)
 def test_a_teacher_of_another_view_or_action_space_is_refused(monkeypatch, trained):
     root, _ = trained
     expert = experiment.load_policy(str(root / "runs" / "furnmove" / "test" / "terminal" /

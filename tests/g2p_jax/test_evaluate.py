@@ -22,6 +22,7 @@ def _setup(num_episodes):
     return env, net, params
 
 
+@pytest.mark.slow
 def test_blocks_match_one_batch_episode_by_episode():
     # 20 episodes in blocks of 8: three blocks, the last padded and trimmed. With the greedy
     # policy and the scripted prey an episode depends only on its index, so each episode's

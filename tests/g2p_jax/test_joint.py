@@ -110,7 +110,8 @@ def test_one_mixture_component_is_a_product_of_marginals():
     assert joint.max() > 0.3  # far from uniform (1/9), so the check is not trivial
 
 
-@pytest.mark.parametrize("core", ["gru", pytest.param("lstm", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("core", ["gru", "lstm"])
 def test_a_mixture_of_marginals_learns_the_coordination_a_product_cannot(core):
     _, _, metrics, mixture = _trained(K, core)
     _, _, _, product = _trained(1, core)

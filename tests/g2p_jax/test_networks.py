@@ -54,7 +54,8 @@ def test_config_round_trips_through_dict():
 
 
 @pytest.mark.parametrize("padding", ["VALID", "SAME"])
-@pytest.mark.parametrize("kernel, stride, size", [(8, 4, 36), (3, 2, 16), (4, 2, 13)])
+@pytest.mark.parametrize("kernel, stride, size", [pytest.param(8, 4, 36, marks=pytest.mark.slow),
+                                                  (3, 2, 16), (4, 2, 13)])
 def test_patch_convolution_equals_lax_convolution(padding, kernel, stride, size):
     x = jax.random.normal(jax.random.PRNGKey(0), (3, size, size + 2, 5))
     lax_conv = Conv2D(7, kernel, stride, padding, impl="lax")

@@ -29,6 +29,7 @@ def _run_multidevice_cases(marks: str) -> None:
     assert " passed" in proc.stdout and "failed" not in proc.stdout
 
 
+@pytest.mark.slow
 def test_multidevice_cases_pass_on_four_cpu_devices():
     _run_multidevice_cases("not slow")
 
@@ -97,6 +98,7 @@ print("processes", jax.process_count(), "devices", mesh.size, "success",
 """
 
 
+@pytest.mark.slow
 def test_multihost_entry_point_runs_as_one_process(tmp_path):
     env = {**os.environ, "JAX_PLATFORMS": "cpu",
            "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") +

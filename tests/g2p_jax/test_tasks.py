@@ -80,7 +80,8 @@ def test_a_toy_spec_runs_every_routine_through_the_shared_main(tmp_path):
             assert entry[label] == {"right": entry["evals"][label]["success"],
                                     "right_at_end": entry["evals"][label]["success"]}
     # The policy teacher is the teacher routine's run; the oracle needs none.
-    assert on_disk["routines"]["student"]["teacher"] == str(runs / "toy/test/len8/terminal/grid_rl")
+    assert on_disk["routines"]["student"]["teacher"] == str(
+        runs / "toy/test/len8/terminal/grid_rl/seed0")
     assert on_disk["routines"]["oracle_il"]["teacher"] is None
     saved = json.loads((out / "oracle_il.config.json").read_text())
     assert (saved["train"]["routine"], saved["train"]["teacher"]) == ("gridtopix", "oracle")

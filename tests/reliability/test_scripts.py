@@ -99,6 +99,7 @@ def test_a_teacher_of_another_world_or_task_is_refused_before_the_env_is_built(
     assert "it was trained on task 'pointnav', not 'predator_prey'" in last_line(proc)
 
 
+@pytest.mark.slow  # a predator-prey expert of its own
 def test_a_predator_prey_teacher_of_another_n_is_refused_and_the_bar_shows_its_metrics(
         tmp_path, cache):
     # With the progress bar on: it shows the task's own metrics, and mujoco-mjx's optional

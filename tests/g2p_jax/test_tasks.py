@@ -86,7 +86,7 @@ def test_a_toy_spec_runs_every_routine_through_the_shared_main(tmp_path):
     saved = json.loads((out / "oracle_il.config.json").read_text())
     assert (saved["train"]["routine"], saved["train"]["teacher"]) == ("gridtopix", "oracle")
     assert saved["length"] == 8 and saved["preset"] == "test"  # the settings are recorded
-    assert os.path.isdir(runs / "toy/test/len8/terminal/oracle_il/checkpoints")
+    assert os.path.isdir(runs / "toy/test/len8/terminal/oracle_il/seed0/checkpoints")
     # The table: the spec's caption, its metrics scaled and formatted, the paper's numbers.
     table = (out / "table.md").read_text().splitlines()
     assert table[0].startswith("Toy, test, cpu")

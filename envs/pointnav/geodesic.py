@@ -60,13 +60,13 @@ def _segments(reach: int) -> list[tuple[tuple[int, int], list[tuple[int, int]], 
 _SEGMENTS = _segments(SEGMENT_REACH)
 
 
-def _flat(shape: tuple[int, int], offsets, pad: int) -> np.ndarray:
-    """int32[K, (N + 1) * (M + 1)]: for every vertex v of an N x M cell map and offset o, the
-    flat index of v + o in an array of shape ``(N + 1 + 2 pad, M + 1 + 2 pad)`` whose
-    ``[pad:, pad:]`` corner is the unpadded one (indices stay inside for |o| <= pad)."""
+def _flat(shape: tuple[int, int], offsets, pad: int, width: int) -> np.ndarray:
+    """int32[K, (N + 1) * (M + 1)]: for every vertex v = (i, j) of an N x M cell map and offset
+    o, the flat index of (i, j) + o in a padded array of row length ``width`` whose
+    ``[pad:, pad:]`` corner is the unpadded one (vertices: ``width = M + 1 + 2 pad``; cells,
+    indexed by their lower-left vertex: ``M + 2 pad``; indices stay inside for |o| <= pad)."""
     n, m = shape[0] + 1, shape[1] + 1
     i, j = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
-    width = m + 2 * pad
     return np.stack([((i + pad + di) * width + j + pad + dj).reshape(-1)
                      for di, dj in offsets]).astype(np.int32)
 
@@ -86,14 +86,10 @@ def distance_field(nav: jax.Array, goal: jax.Array, cell: float) -> jax.Array:
     n, m = nav.shape
     pad = SEGMENT_REACH + 1
     nav_pad = jnp.pad(nav, pad, constant_values=False).reshape(-1)  # cells, padded
-    # Cell (i, j) has lower-left vertex (i, j): in the padded cell array it sits at the padded
-    # vertex index, so one vertex-index table serves cells too (cells one wider, see below).
-    cell_width = m + 2 * pad
 
     def cells_at(offsets):
-        i, j = np.meshgrid(np.arange(n + 1), np.arange(m + 1), indexing="ij")
-        return jnp.asarray(np.stack([((i + pad + di) * cell_width + j + pad + dj).reshape(-1)
-                                     for di, dj in offsets]).astype(np.int32))
+        """Cell (i, j) + o for every vertex (i, j) and offset o, in ``nav_pad``."""
+        return jnp.asarray(_flat((n, m), offsets, pad, m + 2 * pad))
 
     corners = nav_pad[cells_at([(0, 0), (-1, 0), (0, -1), (-1, -1)])]  # [4, V]
     # A vertex where only two diagonal cells are navigable is a pinch the agent cannot pass
@@ -101,15 +97,15 @@ def distance_field(nav: jax.Array, goal: jax.Array, cell: float) -> jax.Array:
     pinch = (corners[0] & corners[3] & ~corners[1] & ~corners[2]) | (
         corners[1] & corners[2] & ~corners[0] & ~corners[3])
     node = corners.any(axis=0) & ~pinch
+    # The far end of a segment must be a vertex of the map touching a navigable cell, too.
+    far = jnp.pad(node.reshape(n + 1, m + 1), pad, constant_values=False).reshape(-1)
+    ends = jnp.asarray(_flat((n, m), [o for o, _, _ in _SEGMENTS], pad, m + 1 + 2 * pad))
     ok = []
-    for (di, dj), cells, along_edge in _SEGMENTS:
+    for k, (_, cells, along_edge) in enumerate(_SEGMENTS):
         free = nav_pad[cells_at(cells)]
         seg = free.any(axis=0) if along_edge else free.all(axis=0)
-        # The far end must be a vertex of the map touching a navigable cell, too.
-        far = jnp.pad(node.reshape(n + 1, m + 1), pad, constant_values=False).reshape(-1)
-        ok.append(seg & node & far[jnp.asarray(_flat((n, m), [(di, dj)], pad)[0])])
+        ok.append(seg & node & far[ends[k]])
     ok = jnp.stack(ok)  # [O, V]
-    ends = jnp.asarray(_flat((n, m), [o for o, _, _ in _SEGMENTS], pad))  # [O, V] padded
     costs = jnp.asarray([float(np.hypot(*o)) * cell for o, _, _ in _SEGMENTS], jnp.float32)
 
     # Start: the straight line from the goal (its cell's centre) to every vertex it sees, i.e.

@@ -579,8 +579,9 @@ def _main(spec: TaskSpec, argv: list[str] | None) -> dict:
             "labels": tuple(m.heading for m in plotted),
             "colours": {name: r.colour for name, r in spec.routines.items() if r.colour}}
     run_info = {"task": spec.name, **settings}
-    if spec.world(args.preset) is not None:
-        run_info["world"] = spec.world(args.preset)
+    world = spec.world(args.preset)
+    if world is not None:
+        run_info["world"] = world
     for name in names:
         if out_of_time(deadline, name):
             raise SystemExit(EXIT_TIME_LIMIT)

@@ -19,7 +19,7 @@ class NonFiniteError(RunError):
 
 
 class CheckpointError(RunError):
-    """No checkpoint of a folder can be read."""
+    """No checkpoint of a folder can be read, or seeds' checkpoints cannot resume together."""
 
 
 class ConfigMismatchError(RunError, ValueError):

@@ -350,16 +350,42 @@ def run_and_record(
 
     Returns the evaluations, or ``None`` when ``time_limit_s`` stopped the run before its end
     (then nothing is written but the metrics; the same call later resumes it)."""
-    routine = name or cfg.routine
-    names = dict(metrics) if isinstance(metrics, Mapping) else {m: m for m in metrics}
     t_run = time.perf_counter()
     evals = run(cfg, env, env_params, run_dir, teacher=teacher,
                 run_info={"teacher": teacher_path, **(run_info or {})}, progress=progress,
                 mesh=mesh, time_limit_s=time_limit_s, progress_metrics=progress_metrics,
-                name=routine)
-    call_seconds = time.perf_counter() - t_run
-    for name in ("metrics.jsonl", "config.json"):
-        shutil.copy(os.path.join(run_dir, name), os.path.join(results_dir, f"{routine}.{name}"))
+                name=name or cfg.routine)
+    return record_run(cfg, evals, summary, results_dir, run_dir, command, metrics,
+                      teacher_path=teacher_path, devices=1 if mesh is None else mesh.size,
+                      table=table, title=title, plot=plot, name=name,
+                      call_seconds=time.perf_counter() - t_run)
+
+
+def record_run(
+    cfg: TrainConfig,
+    evals: dict,
+    summary: dict,
+    results_dir: str,
+    run_dir: str,
+    command: str,
+    metrics: Sequence[str] | Mapping[str, str],
+    teacher_path: str | None = None,
+    devices: int = 1,
+    table: Callable[[dict], str] | None = None,
+    title: str = "",
+    plot: dict | None = None,
+    name: str | None = None,
+    call_seconds: float | None = None,
+) -> dict | None:
+    """The recording half of :func:`run_and_record`, for a run that :func:`g2p_jax.runner.run`
+    (or :func:`g2p_jax.runner.run_seeds`) left in ``run_dir`` with evaluations ``evals``:
+    copies its metrics and config into ``results_dir`` and, when it has finished, writes its
+    ``summary.json`` entry, the table and the plot (the arguments are
+    :func:`run_and_record`'s). Returns ``evals``, or None for an unfinished run."""
+    routine = name or cfg.routine
+    names = dict(metrics) if isinstance(metrics, Mapping) else {m: m for m in metrics}
+    for file in ("metrics.jsonl", "config.json"):
+        shutil.copy(os.path.join(run_dir, file), os.path.join(results_dir, f"{routine}.{file}"))
     if latest_step(os.path.join(run_dir, "checkpoints")) != cfg.num_chunks:
         print(f"{routine}: stopped early; not recorded in summary.json", file=sys.stderr)
         return None
@@ -373,7 +399,7 @@ def run_and_record(
         "wall_seconds": seconds,
         "last_call_seconds": call_seconds,
         "device": device_name(),
-        "devices": 1 if mesh is None else mesh.size,
+        "devices": devices,
         "command": command,
         "teacher": teacher_path,
         "seed": cfg.seed,
@@ -400,6 +426,25 @@ def run_and_record(
 
 def _number(value: Any) -> str:
     return "-" if value is None else f"{value:.3f}"
+
+
+def plot_options(spec: TaskSpec) -> dict:
+    """Keyword arguments of :func:`g2p_jax.plots.plot_learning_curves` for ``spec``'s plotted
+    metrics (their keys, y-limits, labels) and its routines' colours."""
+    plotted = [m for m in spec.metrics if m.plot]
+    return {"metrics": tuple(m.key for m in plotted), "ylims": tuple(m.ylim for m in plotted),
+            "labels": tuple(m.heading for m in plotted),
+            "colours": {name: r.colour for name, r in spec.routines.items() if r.colour}}
+
+
+def run_info_of(spec: TaskSpec, settings: Mapping[str, Any]) -> dict:
+    """What a run of ``spec`` in ``settings`` records beside its config: the task, the
+    settings and the world config (which :func:`check_teacher` compares)."""
+    info = {"task": spec.name, **settings}
+    world = spec.world(settings["preset"])
+    if world is not None:
+        info["world"] = world
+    return info
 
 
 def summary_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> str:
@@ -574,14 +619,8 @@ def _main(spec: TaskSpec, argv: list[str] | None) -> dict:
           file=sys.stderr)
     mesh = mesh_for(args.devices)
     summary["devices"] = 1 if mesh is None else mesh.size
-    plotted = [m for m in spec.metrics if m.plot]
-    plot = {"metrics": tuple(m.key for m in plotted), "ylims": tuple(m.ylim for m in plotted),
-            "labels": tuple(m.heading for m in plotted),
-            "colours": {name: r.colour for name, r in spec.routines.items() if r.colour}}
-    run_info = {"task": spec.name, **settings}
-    world = spec.world(args.preset)
-    if world is not None:
-        run_info["world"] = world
+    plot = plot_options(spec)
+    run_info = run_info_of(spec, settings)
     for name in names:
         if out_of_time(deadline, name):
             raise SystemExit(EXIT_TIME_LIMIT)

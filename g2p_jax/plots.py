@@ -87,3 +87,61 @@ def plot_learning_curves(results_dir: str, out_path: str, metrics: Sequence[str]
     fig.savefig(out_path, dpi=110)
     plt.close(fig)
     return out_path
+
+
+def plot_seed_bands(results_dir: str, runs: Mapping[str, Sequence[str]], out_path: str,
+                    metrics: Sequence[str], *, title: str = "",
+                    ylims: Sequence[tuple[float, float] | None] | None = None,
+                    labels: Sequence[str] | None = None,
+                    colours: Mapping[str, str] | None = None) -> str:
+    """One panel per evaluation metric key of ``metrics``: for each routine of ``runs``
+    (``{routine: [the result names of its seeds' runs]}``, each read from
+    ``<results_dir>/<name>.metrics.jsonl``), the mean over seeds of its validation evaluations
+    against environment steps, with the 95% t-interval as a band (none for one seed). Seeds
+    are matched by evaluation point; a point that not every seed has reached is left out.
+    Returns ``out_path``."""
+    from g2p_jax.stats import mean_ci
+
+    if not metrics:
+        raise ValueError("no metrics to plot")
+    ylims = tuple(ylims) if ylims is not None else (None,) * len(metrics)
+    labels = tuple(labels) if labels is not None else tuple(metrics)
+    colours = {**COLOURS, **(colours or {})}
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 4), squeeze=False)
+    budgets = []
+    for i, (routine, names) in enumerate(runs.items()):
+        evals = []
+        for name in names:
+            path = os.path.join(results_dir, f"{name}.metrics.jsonl")
+            if os.path.exists(path):
+                evals.append({r["env_steps"]: r for r in load_records(path) if r["kind"] == "eval"})
+        if not evals:
+            continue
+        steps = sorted(set.intersection(*(set(e) for e in evals)))
+        if steps:
+            budgets.append(steps[-1])
+        colour = colours.get(routine, f"C{i}")
+        for ax, metric in zip(axes[0], metrics, strict=True):
+            stats = [mean_ci([e[x][metric] for e in evals]) for x in steps]
+            means = [m for m, _ in stats]
+            ax.plot(steps, means, "o-", color=colour, linewidth=2,
+                    label=f"{routine} ({len(evals)} seed{'s' * (len(evals) > 1)})")
+            if len(evals) > 1:
+                ax.fill_between(steps, [m - h for m, h in stats], [m + h for m, h in stats],
+                                color=colour, alpha=0.2, linewidth=0)
+    log_x = len(budgets) > 1 and max(budgets) > 3 * min(budgets)
+    for ax, label, ylim in zip(axes[0], labels, ylims, strict=True):
+        if log_x:
+            ax.set_xscale("log")
+        ax.set_xlabel("environment steps" + (" (log scale)" if log_x else ""))
+        ax.set_ylabel(f"val {label} (mean, 95% CI band)")
+        if ylim is not None:
+            ax.set_ylim(*ylim)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(loc="best", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=110)
+    plt.close(fig)
+    return out_path

@@ -4,6 +4,7 @@ which an interrupted run resumes exactly."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -13,12 +14,13 @@ from collections.abc import Sequence
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 from jax.sharding import Mesh
 from tqdm import tqdm
 
 from g2p_envs.core import Env
 from g2p_jax import checkpoint
-from g2p_jax.errors import ConfigMismatchError, NonFiniteError
+from g2p_jax.errors import CheckpointError, ConfigMismatchError, NonFiniteError
 from g2p_jax.evaluate import make_evaluate, summarize
 from g2p_jax.rollout import Teacher
 from g2p_jax.routines import NONFINITE, TrainConfig, Trainer
@@ -131,6 +133,15 @@ def config_differences(stored: Any, wanted: Any, prefix: str = "") -> list[str]:
     return [] if stored == wanted else [f"{prefix.rstrip('.')}: {stored} -> {wanted}"]
 
 
+def _stack(trees: Sequence[Any]) -> Any:
+    """Trees of one structure stacked along a new leading (seed) axis."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def _slice(tree: Any, i: int) -> Any:
+    return jax.tree.map(lambda x: x[i], tree)
+
+
 def run(
     config: TrainConfig,
     env: Env,
@@ -160,112 +171,234 @@ def run(
     key in ``progress_metrics``, its training-episode mean and its last evaluation. Returns
     ``{"@10%": {metric: mean}, ...}`` for every evaluation fraction reached.
     """
+    return run_seeds([config], env, env_params, [out_dir], [teacher], [run_info], resume=resume,
+                     progress=progress, max_chunks=max_chunks, mesh=mesh,
+                     time_limit_s=time_limit_s, progress_metrics=progress_metrics,
+                     name=name)[0]
+
+
+def run_seeds(
+    configs: Sequence[TrainConfig],
+    env: Env,
+    env_params: Any,
+    out_dirs: Sequence[str],
+    teachers: Sequence[Teacher | None] | None = None,
+    run_infos: Sequence[dict | None] | None = None,
+    resume: bool = True,
+    progress: bool = True,
+    max_chunks: int | None = None,
+    mesh: Mesh | None = None,
+    time_limit_s: float | None = None,
+    progress_metrics: Sequence[str] = (),
+    name: str | None = None,
+) -> list[dict[str, dict[str, float]]]:
+    """:func:`run` for S runs that differ only in their seed, trained together: every chunk is
+    one ``jit(vmap(chunk))`` over the seeds' stacked train states, so one device trains them at
+    once. Run ``i`` writes under ``out_dirs[i]`` exactly what :func:`run` writes (its own
+    metrics, config and checkpoints), learns from ``teachers[i]`` (e.g. its own seed's expert;
+    all of one kind and network) and is evaluated on the same fixed episodes as the others,
+    one seed after another. One run (S = 1) is :func:`run`'s plain unvmapped path.
+
+    Resuming starts every run at the oldest chunk among their newest checkpoints (a crash
+    between two runs' saves costs the runs ahead one chunk); runs further apart than the kept
+    checkpoints are refused (:class:`CheckpointError`): resume them apart. A non-finite value
+    in any run stops all of them, keeping each one's last good checkpoint. ``mesh`` is for one
+    run only. Returns each run's evaluations, as :func:`run` does."""
     t_call = time.perf_counter()
-    os.makedirs(out_dir, exist_ok=True)
-    ckpt_dir = os.path.join(out_dir, "checkpoints")
-    log_path = os.path.join(out_dir, "metrics.jsonl")
-    trainer = Trainer(config, env, teacher, mesh=mesh)
-    teacher_params = None if teacher is None else trainer.replicate(teacher.params)
-    env_params = trainer.replicate(env_params)
-    saved_config = {"train": config.to_dict(), "net": config.net.to_dict(), "view": config.view,
-                    "routine": config.routine, **(run_info or {})}
-
-    state = trainer.init(jax.random.PRNGKey(config.seed), env_params)
-    first_chunk = 0
-    found = None
-    if resume:
-        def read(step: int) -> Any:
-            # The config is compared before the state is restored: a run of another size
-            # (e.g. other --num-envs) has arrays of other shapes, which would fail less clearly.
-            # Through from_dict first, so a config saved before a field existed reads with that
-            # field's default (a run resumes across library versions that only add options).
-            stored = _normalized(TrainConfig.from_dict(checkpoint.read_config(ckpt_dir, step)
-                                                       ["train"]))
-            differ = config_differences(stored, _normalized(config))
-            if differ:
-                raise ConfigMismatchError(
-                    f"{out_dir} holds a run with another config ({'; '.join(differ[:3])}"
-                    f"{'; ...' if len(differ) > 3 else ''}); delete it (the experiment "
-                    "scripts' --fresh) or write elsewhere")
-            return checkpoint.restore(ckpt_dir, state, step)[0]
-
-        found = checkpoint.newest_readable(ckpt_dir, read)
-    if found is not None:
-        first_chunk, state, broken = found
-        aside = checkpoint.set_aside(ckpt_dir, broken)
-        if aside:
-            print(f"warning: resuming from step {first_chunk}; the unreadable steps are moved "
-                  f"to {aside}", file=sys.stderr)
-        records = [r for r in _read_jsonl(log_path) if r["chunk"] < first_chunk]
-        _write_jsonl(log_path, records)
+    num = len(configs)
+    teachers = list(teachers) if teachers is not None else [None] * num
+    run_infos = list(run_infos) if run_infos is not None else [None] * num
+    if num == 0 or not len(out_dirs) == len(teachers) == len(run_infos) == num:
+        raise ValueError(f"run_seeds: {num} configs, {len(out_dirs)} out dirs, "
+                         f"{len(teachers)} teachers and {len(run_infos)} run infos; give one "
+                         "of each per run")
+    base = configs[0]
+    seeds = [c.seed for c in configs]
+    if len(set(seeds)) != num:
+        raise ValueError(f"run_seeds: seeds {seeds} repeat")
+    for c in configs[1:]:
+        differ = config_differences(_normalized(base), _normalized(
+            dataclasses.replace(c, seed=base.seed)))
+        if differ:
+            raise ValueError(f"run_seeds: seed {c.seed}'s config differs from seed {base.seed}'s "
+                             f"in more than the seed ({'; '.join(differ[:3])})")
+    if len({t is None for t in teachers}) > 1:
+        raise ValueError("run_seeds: either every run has a teacher or none has")
+    stacked = num > 1
+    if stacked and mesh is not None:
+        raise ValueError("run_seeds: several seeds train together on one device; a mesh splits "
+                         "one run")
+    label = name or base.routine
+    tags = [label if not stacked else f"{label} seed {s}" for s in seeds]
+    ckpt_dirs = [os.path.join(d, "checkpoints") for d in out_dirs]
+    log_paths = [os.path.join(d, "metrics.jsonl") for d in out_dirs]
+    for d in out_dirs:
+        os.makedirs(d, exist_ok=True)
+    trainer = Trainer(base, env, teachers[0], mesh=mesh)
+    if teachers[0] is None:
+        teacher_params = None
+    elif stacked:
+        teacher_params = _stack([t.params for t in teachers])
     else:
-        if os.path.isdir(ckpt_dir) and not resume:
-            raise FileExistsError(f"{ckpt_dir} exists; remove it or resume")
-        _write_jsonl(log_path, [])
-    with open(os.path.join(out_dir, "config.json"), "w") as f:
-        f.write(dumps(saved_config, indent=2))
+        teacher_params = trainer.replicate(teachers[0].params)
+    env_params = trainer.replicate(env_params)
+    saved_configs = [{"train": c.to_dict(), "net": c.net.to_dict(), "view": c.view,
+                      "routine": c.routine, **(info or {})}
+                     for c, info in zip(configs, run_infos, strict=True)]
 
+    if stacked:
+        keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+        fresh = jax.jit(jax.vmap(trainer.init, in_axes=(0, None)))(keys, env_params)
+        fresh_states = [_slice(fresh, i) for i in range(num)]
+    else:
+        fresh_states = [trainer.init(jax.random.PRNGKey(base.seed), env_params)]
+    template = fresh_states[0]
+    found: list[Any] = [None] * num
+    if resume:
+        for i in range(num):
+            def read(step: int, i: int = i) -> Any:
+                # The config is compared before the state is restored: a run of another size
+                # (e.g. other --num-envs) has arrays of other shapes, which would fail less
+                # clearly. Through from_dict first, so a config saved before a field existed
+                # reads with that field's default (a run resumes across library versions that
+                # only add options).
+                stored = _normalized(TrainConfig.from_dict(
+                    checkpoint.read_config(ckpt_dirs[i], step)["train"]))
+                differ = config_differences(stored, _normalized(configs[i]))
+                if differ:
+                    raise ConfigMismatchError(
+                        f"{out_dirs[i]} holds a run with another config ({'; '.join(differ[:3])}"
+                        f"{'; ...' if len(differ) > 3 else ''}); delete it (the experiment "
+                        "scripts' --fresh) or write elsewhere")
+                return checkpoint.restore(ckpt_dirs[i], template, step)[0]
+
+            found[i] = checkpoint.newest_readable(ckpt_dirs[i], read)
+    steps = [0 if f is None else f[0] for f in found]
+    first_chunk = min(steps)
+    if first_chunk == 0 and any(steps):
+        raise CheckpointError(
+            f"{tags[steps.index(0)]} has no checkpoint while seed {seeds[steps.index(max(steps))]} "
+            f"is at chunk {max(steps)}: resume the seeds apart")
+    states = []
+    for i in range(num):
+        if found[i] is None:
+            if os.path.isdir(ckpt_dirs[i]) and not resume:
+                raise FileExistsError(f"{ckpt_dirs[i]} exists; remove it or resume")
+            states.append(fresh_states[i])
+            _write_jsonl(log_paths[i], [])
+            continue
+        step, state_i, broken = found[i]
+        aside = checkpoint.set_aside(ckpt_dirs[i], broken)
+        if aside:
+            print(f"warning: {tags[i]}: resuming from step {step}; the unreadable steps are "
+                  f"moved to {aside}", file=sys.stderr)
+        if step > first_chunk:
+            try:
+                state_i = checkpoint.restore(ckpt_dirs[i], template, first_chunk)[0]
+            except Exception as err:  # noqa: BLE001 - not kept, or unreadable: the same answer
+                raise CheckpointError(
+                    f"{tags[i]} is at chunk {step} and keeps no readable checkpoint at chunk "
+                    f"{first_chunk}, where the other seeds are: resume the seeds apart") from err
+            print(f"note: {tags[i]}: resuming at chunk {first_chunk} with the other seeds "
+                  f"(it had reached {step})", file=sys.stderr)
+        states.append(state_i)
+        _write_jsonl(log_paths[i], [r for r in _read_jsonl(log_paths[i])
+                                    if r["chunk"] < first_chunk])
+    for out_dir, saved in zip(out_dirs, saved_configs, strict=True):
+        with open(os.path.join(out_dir, "config.json"), "w") as f:
+            f.write(dumps(saved, indent=2))
+    state = _stack(states) if stacked else states[0]
+
+    # Seeds are scored one after another: batching several seeds' episodes would make one
+    # evaluation batch S times the task's own (see make_evaluate's block_size).
     evaluate = jax.jit(make_run_evaluate(trainer))
-    eval_chunks = {round(f * config.num_chunks) - 1: f for f in config.eval_fracs}
-    results = {}
-    for r in _read_jsonl(log_path):
-        if r["kind"] == "eval":
-            results[frac_label(r["frac"])] = {k: r[k] for k in r["metrics"]}
+    eval_chunks = {round(f * base.num_chunks) - 1: f for f in base.eval_fracs}
+    results: list[dict[str, dict[str, float]]] = [{} for _ in range(num)]
+    for i in range(num):
+        for r in _read_jsonl(log_paths[i]):
+            if r["kind"] == "eval":
+                results[i][frac_label(r["frac"])] = {k: r[k] for k in r["metrics"]}
 
+    steps_per_chunk = base.updates_per_chunk * base.steps_per_update
     bar = tqdm(
-        total=config.num_updates * config.steps_per_update,
-        initial=first_chunk * config.updates_per_chunk * config.steps_per_update,
-        unit="step", unit_scale=True, disable=not progress, desc=name or config.routine,
+        total=base.num_updates * base.steps_per_update * num,
+        initial=first_chunk * steps_per_chunk * num,
+        unit="step", unit_scale=True, disable=not progress,
+        desc=label if not stacked else f"{label} x{num} seeds",
         file=sys.stderr, dynamic_ncols=True,
     )
-    last_chunk = config.num_chunks
+    vmapped: dict[int, Any] = {}
+
+    def chunk_fn(chunk: int) -> Any:
+        fn = trainer.chunk(chunk)
+        if not stacked:
+            return fn
+        if id(fn) not in vmapped:
+            vmapped[id(fn)] = jax.jit(jax.vmap(fn, in_axes=(0, None, 0)))
+        return vmapped[id(fn)]
+
+    def enter_phase(state: Any, chunk: int) -> Any:
+        if not stacked:
+            return trainer.enter_phase(state, chunk)
+        return jax.vmap(lambda s: trainer.enter_phase(s, chunk))(state)
+
+    last_chunk = base.num_chunks
     if max_chunks is not None:
         last_chunk = min(last_chunk, first_chunk + max_chunks)
     for chunk in range(first_chunk, last_chunk):
-        state = trainer.enter_phase(state, chunk)
-        kind, _, _ = config.phase_of_chunk(chunk)
-        fn = trainer.chunk(chunk)
+        state = enter_phase(state, chunk)
+        kind, _, _ = base.phase_of_chunk(chunk)
         t0 = time.perf_counter()
-        first_update = int(state.update)
-        state, metrics = fn(state, env_params, teacher_params)
+        first_update = int(jax.device_get(state.update).reshape(-1)[0])
+        state, metrics = chunk_fn(chunk)(state, env_params, teacher_params)
         metrics = jax.device_get(metrics)
         seconds = time.perf_counter() - t0
-        bad = pop_nonfinite(metrics)
-        if bad:
-            bar.close()
-            raise NonFiniteError(nonfinite_message(name or config.routine, bad, chunk,
-                                                   config.num_chunks, first_update))
-        env_steps = (chunk + 1) * config.updates_per_chunk * config.steps_per_update
-        record = {
-            "kind": "train", "chunk": chunk, "phase": kind, "update": int(state.update),
-            "env_steps": env_steps, "seconds": seconds,
-            "steps_per_second": config.updates_per_chunk * config.steps_per_update / seconds,
-            **chunk_record(metrics),
-        }
-        records = [record]
-        if chunk in eval_chunks:
-            t0 = time.perf_counter()
-            key = jax.random.fold_in(jax.random.PRNGKey(config.seed + 1), chunk)
-            ev = summarize(evaluate(state.params, env_params, key))
-            frac = eval_chunks[chunk]
-            records.append({"kind": "eval", "chunk": chunk, "frac": frac, "env_steps": env_steps,
-                            "split": config.eval_split, "seconds": time.perf_counter() - t0,
-                            "metrics": sorted(ev), **ev})
-            results[frac_label(frac)] = ev
-        _append_jsonl(log_path, records)
-        checkpoint.save(ckpt_dir, chunk + 1, state, state.params, saved_config)
-        bar.update(config.updates_per_chunk * config.steps_per_update)
-        shown = {k: record[k] for k in ("il_loss", *(f"train_{m}" for m in progress_metrics))
-                 if k in record}
-        if chunk in eval_chunks:
-            last = results[frac_label(eval_chunks[chunk])]
-            shown.update({f"val_{m}": last[m] for m in progress_metrics if m in last})
-        bar.set_postfix({k: f"{v:.3f}" for k, v in shown.items() if v is not None},
-                        refresh=False)
+        per_seed = [_slice(metrics, i) for i in range(num)] if stacked else [metrics]
+        for i, m in enumerate(per_seed):
+            bad = pop_nonfinite(m)
+            if bad:
+                bar.close()
+                raise NonFiniteError(nonfinite_message(tags[i], bad, chunk, base.num_chunks,
+                                                       first_update))
+        env_steps = (chunk + 1) * steps_per_chunk
+        states_now = [_slice(state, i) for i in range(num)] if stacked else [state]
+        shown_all = []
+        for i, (m, state_i) in enumerate(zip(per_seed, states_now, strict=True)):
+            record = {
+                "kind": "train", "chunk": chunk, "phase": kind, "update": int(state_i.update),
+                "env_steps": env_steps, "seconds": seconds,
+                "steps_per_second": steps_per_chunk / seconds, **chunk_record(m),
+            }
+            if stacked:
+                record["seeds_together"] = num
+            records = [record]
+            if chunk in eval_chunks:
+                t_eval = time.perf_counter()
+                key = jax.random.fold_in(jax.random.PRNGKey(configs[i].seed + 1), chunk)
+                ev = summarize(evaluate(state_i.params, env_params, key))
+                frac = eval_chunks[chunk]
+                records.append({"kind": "eval", "chunk": chunk, "frac": frac,
+                                "env_steps": env_steps, "split": base.eval_split,
+                                "seconds": time.perf_counter() - t_eval,
+                                "metrics": sorted(ev), **ev})
+                results[i][frac_label(frac)] = ev
+            _append_jsonl(log_paths[i], records)
+            checkpoint.save(ckpt_dirs[i], chunk + 1, state_i, state_i.params, saved_configs[i])
+            shown = {k: record[k] for k in ("il_loss", *(f"train_{m}" for m in progress_metrics))
+                     if k in record}
+            if chunk in eval_chunks:
+                last = results[i][frac_label(eval_chunks[chunk])]
+                shown.update({f"val_{m}": last[m] for m in progress_metrics if m in last})
+            shown_all.append(shown)
+        bar.update(steps_per_chunk * num)
+        # Several seeds: their mean.
+        shown = {k: sum(s[k] for s in shown_all) / num for k in shown_all[0]
+                 if all(s.get(k) is not None for s in shown_all)}
+        bar.set_postfix({k: f"{v:.3f}" for k, v in shown.items()}, refresh=False)
         if (time_limit_s is not None and chunk + 1 < last_chunk
                 and time.perf_counter() - t_call + seconds > time_limit_s):
-            print(f"\n{name or config.routine}: time limit {time_limit_s:.0f}s reached after "
-                  f"chunk {chunk + 1} of {config.num_chunks}; run again to resume", file=sys.stderr)
+            print(f"\n{label}: time limit {time_limit_s:.0f}s reached after chunk {chunk + 1} "
+                  f"of {base.num_chunks}; run again to resume", file=sys.stderr)
             break
     bar.close()
     return results

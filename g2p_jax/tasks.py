@@ -173,6 +173,10 @@ class TaskSpec:
         pixel_fields: fields of the world config that only the pixel view reads (camera,
             image size): a teacher on another view trained with other values of them still
             teaches; every other field must match (:func:`g2p_jax.experiment.check_teacher`).
+        scales: per reproduction scale (``experiments/reproduce.py --scale``, e.g. ``"cpu"``,
+            ``"paper"``), the task's variants at it: each a preset and task options, e.g.
+            ``{"preset": "cpu", "n": 6}``. Reproduced are the routines of the group
+            ``"paper"`` (default: every routine) under every reward structure.
     """
 
     name: str
@@ -196,6 +200,7 @@ class TaskSpec:
     paper: PaperNumbers | None = None
     eval_split: str = "val"
     pixel_fields: tuple[str, ...] = ()
+    scales: Mapping[str, tuple[Mapping[str, Any], ...]] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         def fail(msg: str) -> None:
@@ -244,6 +249,13 @@ class TaskSpec:
                             device="cpu")
             except (KeyError, IndexError) as err:
                 fail(f"{text!r} names an unknown setting {err}")
+        for scale, variants in self.scales.items():
+            for variant in variants:
+                unknown = set(variant) - {"preset", *option_names}
+                if variant.get("preset") not in self.learner_presets or unknown:
+                    fail(f"scale {scale!r}: variant {dict(variant)} needs a preset of "
+                         f"{sorted(self.learner_presets)} and no keys but task options "
+                         f"{option_names}")
         if self.paper is not None:
             if self.paper.by not in ("preset", "reward", *option_names):
                 fail(f"paper numbers by {self.paper.by!r}: not a setting")
@@ -255,6 +267,18 @@ class TaskSpec:
     @property
     def script(self) -> str:
         return f"experiments/{self.name}.py"
+
+    @property
+    def table_routines(self) -> tuple[str, ...]:
+        """The routines of the paper's tables: the group ``"paper"``, else every routine, in
+        the spec's order (a teacher before its students)."""
+        members = set(self.groups.get("paper", self.routines))
+        return tuple(name for name in self.routines if name in members)
+
+    def variants(self, scale: str) -> list[dict[str, Any]]:
+        """The settings (preset and every task option, no reward) of ``scale``'s variants."""
+        return [{k: v for k, v in self.settings(v["preset"], "", v).items() if k != "reward"}
+                for v in self.scales.get(scale, ())]
 
     @property
     def routine_choices(self) -> tuple[str, ...]:

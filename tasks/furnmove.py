@@ -167,4 +167,5 @@ SPEC = TaskSpec(
     teacher_routine="expert",
     paper=PAPER,
     eval_split="val",
+    scales={"cpu": ({"preset": "cpu"},), "paper": ({"preset": "paper"},)},
 )

@@ -168,8 +168,10 @@ SPEC = TaskSpec(
     "scenes, the paper's on Gibson val (x100).",
     default_preset="cpu-small",
     default_reward="terminal",
-    groups={"main": ("expert", "gridtopix", "directpix")},
+    groups={"main": ("expert", "gridtopix", "directpix"),
+            "paper": ("expert", "gridtopix", "gridtopix_then_directpix", "directpix")},
     teacher_routine="expert",
     paper=PAPER,
     eval_split="val",
+    scales={"cpu": ({"preset": "cpu-small"},), "paper": ({"preset": "paper-64"},)},
 )

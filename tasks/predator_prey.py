@@ -151,4 +151,8 @@ SPEC = TaskSpec(
                         check=_check_n),),
     paper=PAPER,
     eval_split="val",
+    # The pixel routines at 1M steps on CPUs (at the cpu preset's 0.3M GridToPix had not
+    # started to chase).
+    scales={"cpu": ({"preset": "cpu-1m", "n": 3}, {"preset": "cpu-1m", "n": 6}),
+            "paper": ({"preset": "paper", "n": 3}, {"preset": "paper", "n": 6})},
 )

@@ -8,64 +8,15 @@ import json
 import os
 
 import pytest
-from toy_env import REWARD, Toy
+from toy_task import TOY_ROUTINES, toy_spec, toy_train_config
 
 from g2p_jax import experiment
-from g2p_jax.networks import NetConfig
-from g2p_jax.routines import TrainConfig
-from g2p_jax.tasks import Metric, PaperNumbers, RoutineSpec, TaskOption, TaskSpec, check_task
+from g2p_jax.tasks import Metric, PaperNumbers, RoutineSpec, TaskOption, check_task
 from g2p_tasks import TASKS
-
-# ---------------------------------------------------------------------------------------------
-# A toy task: the teacher routine is not called "expert", a routine name differs from its
-# library routine, and a task option makes a folder, so nothing in the main may assume
-# PointNav's names.
-TOY_ROUTINES = {
-    "grid_rl": RoutineSpec("expert", "grid"),
-    "student": RoutineSpec("gridtopix", "pixels"),
-    "oracle_il": RoutineSpec("gridtopix", "pixels", teacher="oracle", colour="tab:purple"),
-}
-
-
-def _toy_train_config(routine, preset, steps, seed):
-    spec = TOY_ROUTINES[routine]
-    key = "vec" if spec.view == "grid" else "img"
-    # 10 chunks of one update of 8 envs x 8 steps: evaluations at 10% and 100%.
-    return TrainConfig(routine=spec.routine, teacher=spec.teacher, view=spec.view,
-                       total_steps=steps or preset, num_envs=8, rollout_len=8,
-                       net=NetConfig(encoder="mlp", num_actions=4, vector_keys=(key,),
-                                     hidden_size=8),
-                       num_chunks=10, eval_fracs=(0.1, 1.0), seed=seed)
-
-
-def _toy_spec(**changes):
-    built = []
-
-    def make_env(world, options):
-        built.append(options)
-        return Toy(length=options["length"], **world)
-
-    fields = dict(
-        name="toy", description="a toy task", make_env=make_env,
-        world_presets={"test": {"num_actions": 4}}, learner_presets={"test": 8 * 8 * 10},
-        net_config=lambda view, preset: NetConfig(encoder="mlp", num_actions=4),
-        train_config=_toy_train_config, reward_structures={"terminal": REWARD},
-        routines=TOY_ROUTINES,
-        metrics=(Metric("right", "success", label="Right", scale=100.0, ylim=(0.0, 1.0)),
-                 Metric("right_at_end", "success", fmt=".3f", at=("@100%",), plot=False)),
-        title="Toy {preset}, length {length}", caption="Toy, {preset}, {device}.",
-        default_preset="test", default_reward="terminal", groups={"main": ("grid_rl", "student")},
-        teacher_routine="grid_rl",
-        options=(TaskOption("length", int, 8, "episode length", path="len{}",
-                            check=lambda v: None if v > 0 else "--length must be positive"),),
-        paper=PaperNumbers(by="length", values={(8, "student"): {"right": (12.5, "n/a")}}),
-    )
-    fields.update(changes)
-    return TaskSpec(**fields), built
 
 
 def test_a_toy_spec_runs_every_routine_through_the_shared_main(tmp_path):
-    spec, built = _toy_spec()
+    spec, built = toy_spec()
     results, runs = tmp_path / "results", tmp_path / "runs"
     summary = experiment.main(spec, ["--routine", "all", "--results", str(results),
                                      "--runs", str(runs), "--no-progress"])
@@ -103,7 +54,7 @@ def test_a_toy_spec_runs_every_routine_through_the_shared_main(tmp_path):
 
 
 def test_bad_arguments_fail_before_the_env_is_built(tmp_path):
-    spec, built = _toy_spec()
+    spec, built = toy_spec()
     common = ["--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs")]
     # A student without its teacher's run (nor --teacher, nor the teacher earlier in the list).
     with pytest.raises(SystemExit, match="student needs a teacher: run --routine grid_rl"):
@@ -133,7 +84,7 @@ def test_bad_arguments_fail_before_the_env_is_built(tmp_path):
 ])
 def test_a_malformed_spec_is_refused_when_declared(change, message):
     with pytest.raises(ValueError, match=message):
-        _toy_spec(**change)
+        toy_spec(**change)
 
 
 def test_malformed_routines_and_metrics_are_refused():
@@ -151,19 +102,19 @@ def test_malformed_routines_and_metrics_are_refused():
 
 def test_a_train_config_that_contradicts_its_routine_is_refused():
     def wrong_view(routine, preset, steps, seed):
-        return dataclasses.replace(_toy_train_config(routine, preset, steps, seed), view="grid")
+        return dataclasses.replace(toy_train_config(routine, preset, steps, seed), view="grid")
 
-    spec, _ = _toy_spec(train_config=wrong_view)
+    spec, _ = toy_spec(train_config=wrong_view)
     assert spec.config("test", "grid_rl").view == "grid"
     with pytest.raises(ValueError, match="train_config\\('student'\\)"):
         spec.config("test", "student")
 
 
 def test_check_task_names_a_metric_the_evaluation_lacks():
-    spec, _ = _toy_spec(metrics=(Metric("spl", "spl"),), paper=None)
+    spec, _ = toy_spec(metrics=(Metric("spl", "spl"),), paper=None)
     with pytest.raises(ValueError, match=r"metrics \['spl'\] are not evaluation metrics"):
         check_task(spec, "test")
-    check_task(_toy_spec()[0], "test")
+    check_task(toy_spec()[0], "test")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,0 +1,453 @@
+"""The paper's tables from one command: every registered task's variants at a scale
+(:attr:`g2p_jax.tasks.TaskSpec.scales`), every routine of its tables under every reward
+structure, with several seeds trained together (:func:`g2p_jax.runner.run_seeds`), then
+``results/TABLES.md``: mean and 95% confidence interval over seeds beside the paper's numbers.
+
+    python experiments/reproduce.py --scale cpu [--seeds 3] [--tasks ...] [--time-limit S]
+
+The plan (every run, what is finished, the time left estimated from earlier runs) is printed
+and checked before any compute: a run folder whose stored config is not the plan's is refused,
+naming the field. Runs resume from their checkpoints; finished ones are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from g2p_envs.core import wrap_for_training
+from g2p_jax import checkpoint
+from g2p_jax.errors import EXIT_TIME_LIMIT, RunError
+from g2p_jax.experiment import (
+    apply_run_arguments,
+    check_plan,
+    check_teacher,
+    device_name,
+    load_summary,
+    plot_options,
+    prepare_run,
+    read_summary,
+    record_run,
+    result_name,
+    run_folder,
+    run_info_of,
+    summary_table,
+    time_left,
+)
+from g2p_jax.routines import TrainConfig
+from g2p_jax.runner import _normalized, _read_jsonl, config_differences, run_seeds
+from g2p_jax.stats import difference_ci, mean_ci
+from g2p_jax.tasks import TaskSpec
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One routine of one table: a task, its settings (preset, reward, options), the routine
+    and the seeds it runs with."""
+
+    spec: TaskSpec
+    settings: Mapping[str, Any]
+    routine: str
+    seeds: tuple[int, ...]
+
+    @property
+    def path(self) -> str:
+        return self.spec.path(self.settings)
+
+    def config(self, seed: int) -> TrainConfig:
+        args = _run_args(self.settings, seed)
+        return apply_run_arguments(self.spec.config(self.settings["preset"], self.routine,
+                                                    None, seed), args)
+
+    def run_dir(self, runs: str, seed: int) -> str:
+        return os.path.join(runs, self.path, run_folder(self.routine, seed, None))
+
+    def name(self, seed: int) -> str:
+        return result_name(self.routine, seed, None)
+
+
+def _run_args(settings: Mapping[str, Any], seed: int) -> argparse.Namespace:
+    """The experiment options of a reproduction run: the preset's, with this seed."""
+    return argparse.Namespace(preset=settings["preset"], steps=None, seed=seed, teacher=None,
+                              fresh=False, compute_dtype="float32", encode_chunks=None,
+                              num_envs=None, overrides=[], devices=1)
+
+
+def make_plan(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int],
+              only: Sequence[str] | None = None, rewards: Sequence[str] | None = None
+              ) -> list[Cell]:
+    """The cells of ``scale``: for every task (of ``only``, default all that declare the
+    scale), variant and reward structure (of ``rewards``, default all), the task's table
+    routines, teachers first."""
+    names = list(only) if only else [n for n, s in tasks.items() if scale in s.scales]
+    cells = []
+    for name in names:
+        spec = tasks[name]
+        if scale not in spec.scales:
+            raise ValueError(f"task {name!r} has no {scale!r} scale (it has "
+                             f"{sorted(spec.scales) or 'none'})")
+        for variant in spec.variants(scale):
+            for reward in spec.reward_structures:
+                if rewards and reward not in rewards:
+                    continue
+                settings = {**variant, "reward": reward}
+                cells += [Cell(spec, settings, routine, tuple(seeds))
+                          for routine in spec.table_routines]
+    return cells
+
+
+@dataclasses.dataclass
+class SeedStatus:
+    """Where one seed's run of a cell stands: ``chunk`` of ``chunks`` done, whether its
+    summary entry is written, and the seconds its finished chunks took."""
+
+    chunk: int
+    chunks: int
+    recorded: bool
+    seconds: float
+
+    @property
+    def finished(self) -> bool:
+        return self.chunk == self.chunks
+
+
+def seed_status(cell: Cell, seed: int, results: str, runs: str) -> SeedStatus:
+    """The status of ``cell``'s run of ``seed``; raises :class:`RunError` naming the first
+    differing field when its run folder holds a run of another config."""
+    cfg = cell.config(seed)
+    ckpt = os.path.join(cell.run_dir(runs, seed), "checkpoints")
+    summary = read_summary(os.path.join(results, cell.path, "summary.json")) or {"routines": {}}
+    entry = summary["routines"].get(cell.name(seed))
+    step = checkpoint.latest_step(ckpt) or 0
+    if step:
+        stored = _normalized(TrainConfig.from_dict(checkpoint.read_config(ckpt, step)["train"]))
+        differ = config_differences(stored, _normalized(cfg))
+        if differ:
+            raise RunError(f"{cell.run_dir(runs, seed)} holds a run of another config than the "
+                           f"plan's ({'; '.join(differ[:3])}); move it away or give other "
+                           "--runs")
+    run_metrics = os.path.join(cell.run_dir(runs, seed), "metrics.jsonl")
+    records = _read_jsonl(run_metrics)
+    seconds = sum(r["seconds"] for r in records if r["chunk"] < step)
+    # Recorded: its summary entry exists and the results hold this run's metrics (not those
+    # of an earlier run under the same name).
+    copy = os.path.join(results, cell.path, f"{cell.name(seed)}.metrics.jsonl")
+    recorded = (entry is not None and step == cfg.num_chunks and os.path.exists(copy)
+                and _read_jsonl(copy) == records)
+    return SeedStatus(step, cfg.num_chunks, recorded, seconds)
+
+
+def estimate_seconds(cell: Cell, status: Mapping[int, SeedStatus], results: str
+                     ) -> float | None:
+    """Seconds the unfinished seeds of ``cell`` still need, one after another, from the time
+    per chunk of a finished run of the same routine and settings (a seed's own, or any seed's
+    committed metrics); None when no run to go by exists."""
+    per_chunk = None
+    for s in status.values():
+        if s.finished and s.chunks:
+            per_chunk = s.seconds / s.chunks
+            break
+    if per_chunk is None:
+        for seed in range(10):
+            path = os.path.join(results, cell.path, f"{cell.name(seed)}.metrics.jsonl")
+            records = _read_jsonl(path)
+            chunks = {r["chunk"] for r in records if r["kind"] == "train"}
+            if chunks and len(chunks) == cell.config(0).num_chunks:
+                per_chunk = sum(r["seconds"] for r in records) / len(chunks)
+                break
+    if per_chunk is None:
+        return None
+    return sum((s.chunks - s.chunk) * per_chunk for s in status.values())
+
+
+def _duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "?"
+    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min"
+
+
+def plan_lines(cells: Sequence[Cell], statuses: Sequence[Mapping[int, SeedStatus]],
+               estimates: Sequence[float | None]) -> list[str]:
+    """The plan as printed: one line per cell (its seeds' progress and time left), then the
+    totals."""
+    lines = []
+    for cell, status, est in zip(cells, statuses, estimates, strict=True):
+        done = [s for s in status.values() if s.finished]
+        state = ("done" if len(done) == len(status) else
+                 ", ".join(f"seed {k} {s.chunk}/{s.chunks}" for k, s in status.items()))
+        lines.append(f"  {cell.path}/{cell.routine}: {state}"
+                     + ("" if len(done) == len(status) else f" (about {_duration(est)} left)"))
+    runs = sum(len(s) for s in statuses)
+    finished = sum(s.finished for status in statuses for s in status.values())
+    known = [e for e in estimates if e is not None]
+    unknown = sum(1 for e, st in zip(estimates, statuses, strict=True)
+                  if e is None and not all(s.finished for s in st.values()))
+    total = f"about {_duration(sum(known))} left"
+    if unknown:
+        total += f", and {unknown} cells with no earlier run to estimate from"
+    lines.append(f"{runs} runs, {finished} finished; {total} (seeds one after another, from "
+                 "earlier runs' times)")
+    return lines
+
+
+def seed_groups(status: Mapping[int, SeedStatus]) -> list[list[int]]:
+    """The unfinished seeds in groups that resume together: seeds within one chunk of each
+    other (the runner keeps the two newest checkpoints)."""
+    pending = sorted((s.chunk, k) for k, s in status.items() if not s.finished)
+    groups: list[list[int]] = []
+    low = None
+    for chunk, seed in pending:
+        if groups and low is not None and chunk - low <= 1 and (low > 0 or chunk == 0):
+            groups[-1].append(seed)
+        else:
+            groups.append([seed])
+            low = chunk
+    return groups
+
+
+def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
+             status: Mapping[int, SeedStatus], progress: bool, deadline: float | None,
+             command: str) -> bool:
+    """Trains the unfinished seeds of ``cell`` (seeds that can resume together at once) and
+    records every finished seed not yet in its summary; False when the deadline stopped it."""
+    spec, settings = cell.spec, cell.settings
+    results_dir = os.path.join(results, cell.path)
+    runs_dir = os.path.join(runs, cell.path)
+    os.makedirs(results_dir, exist_ok=True)
+    metrics = {m.name: m.key for m in spec.metrics}
+    plot, title = plot_options(spec), spec.title.format(**settings)
+    info = run_info_of(spec, settings)
+    for group in seed_groups(status):
+        configs = [cell.config(k) for k in group]
+        prepared = [prepare_run(spec, cell.routine, runs_dir, _run_args(settings, k), env,
+                                joint=configs[0].net.joint) for k in group]
+        evals = run_seeds(configs, env, task.default_params, [p[0] for p in prepared],
+                          teachers=[p[1] for p in prepared],
+                          run_infos=[{"teacher": p[2], **info} for p in prepared],
+                          progress=progress, time_limit_s=time_left(deadline),
+                          progress_metrics=plot["metrics"], name=cell.routine)
+        for seed, cfg, (run_dir, _, teacher_path), ev in zip(group, configs, prepared, evals,
+                                                             strict=True):
+            summary = load_summary(results_dir, command)
+            done = record_run(cfg, ev, summary, results_dir, run_dir, command, metrics,
+                              teacher_path=teacher_path,
+                              table=lambda s: summary_table(spec, s, settings), title=title,
+                              plot=plot, name=cell.name(seed))
+            if done is None:
+                return False
+    for seed, s in status.items():  # finished earlier but never recorded (e.g. a crash)
+        if s.finished and not s.recorded:
+            cfg = cell.config(seed)
+            run_dir = cell.run_dir(runs, seed)
+            ev = {}
+            for r in _read_jsonl(os.path.join(run_dir, "metrics.jsonl")):
+                if r["kind"] == "eval":
+                    ev[f"@{round(r['frac'] * 100):d}%"] = {k: r[k] for k in r["metrics"]}
+            with open(os.path.join(run_dir, "config.json")) as f:
+                teacher_path = json.load(f).get("teacher")
+            record_run(cfg, ev, load_summary(results_dir, command), results_dir, run_dir,
+                       command, metrics, teacher_path=teacher_path,
+                       table=lambda s: summary_table(spec, s, settings), title=title,
+                       plot=plot, name=cell.name(seed))
+    return True
+
+
+def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], results: str,
+              runs: str, only: Sequence[str] | None = None, rewards: Sequence[str] | None = None,
+              time_limit: float | None = None, progress: bool = True, dry_run: bool = False,
+              command: str = "") -> int:
+    """Plans, checks, runs and tabulates ``scale`` (see the module docstring); returns the exit
+    status: 0 when every run has finished, :data:`EXIT_TIME_LIMIT` when ``time_limit`` stopped
+    it (the same command resumes)."""
+    t0 = time.perf_counter()
+    deadline = None if time_limit is None else t0 + time_limit
+    cells = make_plan(tasks, scale, seeds, only, rewards)
+    statuses = [{k: seed_status(c, k, results, runs) for k in c.seeds} for c in cells]
+    estimates = [estimate_seconds(c, s, results) for c, s in zip(cells, statuses, strict=True)]
+    print(f"plan: scale {scale}, seeds {list(seeds)}, on {device_name()}", file=sys.stderr)
+    for line in plan_lines(cells, statuses, estimates):
+        print(line, file=sys.stderr)
+    for cell in cells:  # sizes, devices and folders, before anything is built
+        args = _run_args(cell.settings, cell.seeds[0])
+        configs = {cell.routine: cell.config(cell.seeds[0])}
+        check_plan(cell.spec, args, configs, os.path.join(results, cell.path),
+                   os.path.join(runs, cell.path))
+    if dry_run:
+        return 0
+    total = sum(len(c.seeds) for c in cells)
+    envs: dict[tuple[str, str], Any] = {}
+    finished = 0
+    for cell in cells:
+        status = {k: seed_status(cell, k, results, runs) for k in cell.seeds}
+        pending = [k for k, s in status.items() if not s.finished]
+        if pending:
+            print(f"[{finished}/{total} runs done, {_duration(time.perf_counter() - t0)} "
+                  f"so far] {cell.path}/{cell.routine}: seeds {pending}", file=sys.stderr)
+        if pending and time_left(deadline) is not None and time_left(deadline) <= 0:
+            print("--time-limit reached; run again to resume", file=sys.stderr)
+            return EXIT_TIME_LIMIT
+        if cell.spec.routines[cell.routine].needs_policy_teacher:
+            for k in pending:
+                teacher = os.path.join(runs, cell.path,
+                                       run_folder(cell.spec.teacher_routine, k, None))
+                check_teacher(cell.spec, cell.settings, teacher)
+        key = (cell.spec.name, json.dumps({k: v for k, v in cell.settings.items()
+                                           if k != "reward"}, sort_keys=True))
+        if key not in envs:
+            envs = {key: cell.spec.build_env(cell.settings)}  # one world in memory at a time
+        task = envs[key]
+        env = wrap_for_training(task, cell.spec.reward_structures[cell.settings["reward"]])
+        if not run_cell(cell, results, runs, env, task, status, progress, deadline, command):
+            return EXIT_TIME_LIMIT
+        finished += len(cell.seeds)
+    write_tables(tasks, results, os.path.join(results, "TABLES.md"))
+    print(f"wrote {os.path.join(results, 'TABLES.md')}", file=sys.stderr)
+    return 0
+
+
+# The paper's headline finding each table is checked against: the GridToPix student ahead of
+# DirectPix on the task's first metric at the end of the budget.
+FINDING = ("gridtopix", "directpix")
+
+
+def _seed_entries(summary: dict, routine: str) -> dict[int, dict]:
+    """``{seed: summary entry}`` of ``routine``'s preset-budget runs in ``summary``."""
+    out = {}
+    for name, entry in summary["routines"].items():
+        if name == routine:
+            out[entry.get("seed", 0)] = entry
+        elif name.startswith(routine + ".seed") and name[len(routine) + 5:].isdigit():
+            out[int(name[len(routine) + 5:])] = entry
+    return dict(sorted(out.items()))
+
+
+def _cell_text(metric: Any, values: Sequence[float]) -> str:
+    mean, half = mean_ci([metric.scale * v for v in values])
+    text = format(mean, metric.fmt)
+    return text if half is None else f"{text} ± {format(half, metric.fmt)}"
+
+
+def finding_line(spec: TaskSpec, summary: dict) -> str | None:
+    """Whether the paper's finding (:data:`FINDING`) holds in one results folder: the
+    difference of the first metric at 100% with its 95% Welch interval; None when either
+    routine has no finished run."""
+    ours, theirs = FINDING
+    metric = spec.metrics[0]
+    a = [e["@100%"][metric.name] for e in _seed_entries(summary, ours).values()
+         if e.get("@100%", {}).get(metric.name) is not None]
+    b = [e["@100%"][metric.name] for e in _seed_entries(summary, theirs).values()
+         if e.get("@100%", {}).get(metric.name) is not None]
+    if not a or not b:
+        return None
+    diff, half = difference_ci([metric.scale * v for v in a], [metric.scale * v for v in b])
+    sign = 1 if metric.higher_is_better else -1
+    what = (f"{ours} - {theirs}, {metric.heading} @100%: {diff:+{metric.fmt}}"
+            + ("" if half is None else f" ± {format(half, metric.fmt)} (95% CI)")
+            + f", {len(a)} and {len(b)} seeds")
+    if half is None:
+        verdict = "one seed of either: no interval"
+    elif sign * (diff - half) > 0:
+        verdict = f"{ours} is ahead, as in the paper"
+    elif sign * (diff + half) < 0:
+        verdict = f"{ours} is behind, unlike the paper"
+    else:
+        verdict = "the interval spans 0: not resolved with these seeds"
+    return f"Finding: {what}: {verdict}."
+
+
+def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> str | None:
+    """Markdown of one results folder's table routines over seeds: each headline metric's
+    mean ± 95% t-interval at its evaluations, the seeds, env steps, mean wall time per seed,
+    the devices and the paper's numbers; None when no routine has a finished run."""
+    paper = spec.paper
+    in_paper = [] if paper is None else [
+        m for m in spec.metrics if any(m.name in v for v in paper.values.values())]
+    header = ["routine", "seeds", *(f"{m.heading} {' / '.join(m.at)}" for m in spec.metrics),
+              "env steps", "wall time per seed",
+              *(f"{paper.label}: {m.heading}" for m in in_paper if paper is not None)]
+    rows, devices = [], set()
+    for name in spec.table_routines:
+        entries = _seed_entries(summary, name)
+        if not entries:
+            continue
+        cells = [name, ", ".join(str(k) for k in entries)]
+        for m in spec.metrics:
+            parts = []
+            for label in m.at:
+                values = [e[label][m.name] for e in entries.values()
+                          if e.get(label, {}).get(m.name) is not None]
+                parts.append(_cell_text(m, values) if values else "-")
+            cells.append(" / ".join(parts))
+        steps = {e["env_steps"] for e in entries.values()}
+        wall = sum(e["wall_seconds"] for e in entries.values()) / len(entries)
+        cells += [" / ".join(f"{s / 1e6:.2f}M" for s in sorted(steps)), f"{wall / 60:.1f} min"]
+        devices |= {e["device"] for e in entries.values()}
+        if paper is not None:
+            numbers = paper.values.get((settings[paper.by], name), {})
+            cells += [" / ".join(m.format(v, scaled=True) for v in numbers[m.name])
+                      if numbers.get(m.name) else "-" for m in in_paper]
+        rows.append("| " + " | ".join(cells) + " |")
+    if not rows:
+        return None
+    lines = [spec.caption.format(**settings, device=", ".join(sorted(devices))),
+             "Mean ± half-width of the 95% t-interval over seeds.", "",
+             "| " + " | ".join(header) + " |", "|" + "---|" * len(header), *rows]
+    finding = finding_line(spec, summary)
+    if finding:
+        lines += ["", finding]
+    return "\n".join(lines) + "\n"
+
+
+def write_tables(tasks: Mapping[str, TaskSpec], results: str, out_path: str,
+                 scales: Sequence[str] | None = None) -> str:
+    """``out_path`` (``results/TABLES.md``): per scale (default: every scale of the tasks,
+    ``cpu`` and ``paper`` first), task, variant and reward structure with finished runs,
+    :func:`seeds_table` and a learning-curve figure with 95% bands (``seeds_curves.png`` in
+    the results folder, linked). Returns the text written."""
+    from g2p_jax.plots import plot_seed_bands
+
+    out = ["# Tables", "",
+           "Made by `python experiments/reproduce.py --scale SCALE` (see each table's runs for "
+           "the commands, devices and times). Values are x100 where the paper's are percentages.",
+           ""]
+    root = os.path.dirname(os.path.abspath(out_path))
+    if scales is None:
+        declared = {s for spec in tasks.values() for s in spec.scales}
+        scales = [s for s in ("cpu", "paper") if s in declared] + sorted(
+            declared - {"cpu", "paper"})
+    for scale in scales:
+        section = []
+        for spec in tasks.values():
+            for variant in spec.variants(scale):
+                for reward in spec.reward_structures:
+                    settings = {**variant, "reward": reward}
+                    folder = os.path.join(results, spec.path(settings))
+                    summary = read_summary(os.path.join(folder, "summary.json"))
+                    table = None if summary is None else seeds_table(spec, summary, settings)
+                    if table is None:
+                        continue
+                    plot = plot_options(spec)
+                    runs = {name: [result_name(name, k, None)
+                                   for k in _seed_entries(summary, name)]
+                            for name in spec.table_routines}
+                    png = plot_seed_bands(folder, runs, os.path.join(folder, "seeds_curves.png"),
+                                          plot["metrics"], title=spec.title.format(**settings),
+                                          ylims=plot["ylims"], labels=plot["labels"],
+                                          colours=plot["colours"])
+                    rel = os.path.relpath(png, root)
+                    section += [f"### {spec.title.format(**settings)}", "", table,
+                                f"Curves: [{rel}]({rel}); runs: "
+                                f"[{os.path.relpath(folder, root)}/]"
+                                f"({os.path.relpath(folder, root)}/).", ""]
+        if section:
+            out += [f"## Scale `{scale}`", "", *section]
+    text = "\n".join(out).rstrip() + "\n"
+    with open(out_path, "w") as f:
+        f.write(text)
+    return text

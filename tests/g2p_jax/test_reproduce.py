@@ -1,0 +1,131 @@
+"""The reproduction (g2p_jax.reproduce): the plan of a scale, seeds trained together and
+recorded like single runs, resuming without retraining, configs that differ refused before
+any compute, and TABLES.md's means and 95% intervals checked against an independent oracle
+(scipy's t-distribution)."""
+
+import json
+import os
+
+import pytest
+import scipy.stats
+from toy_task import toy_spec
+
+from g2p_jax import experiment
+from g2p_jax.errors import EXIT_TIME_LIMIT, RunError
+from g2p_jax.reproduce import SeedStatus, finding_line, make_plan, reproduce, seed_groups
+from g2p_jax.stats import difference_ci, mean_ci, t95
+from g2p_tasks import TASKS
+
+SCALE = {"test": ({"preset": "test", "length": 8}, {"preset": "test", "length": 4})}
+
+
+def _spec():
+    spec, _ = toy_spec(scales=SCALE, groups={"main": ("grid_rl",), "paper": ("grid_rl", "student")})
+    return spec
+
+
+def test_t_quantiles_and_intervals_match_scipy():
+    assert [round(t95(dof), 3) for dof in (1, 2, 4, 30)] == [12.706, 4.303, 2.776, 2.042]
+    values = [0.2, 0.5, 0.3]
+    mean, half = mean_ci(values)
+    low, high = scipy.stats.t.interval(0.95, 2, loc=sum(values) / 3,
+                                       scale=scipy.stats.sem(values))
+    assert mean == pytest.approx(sum(values) / 3) and half == pytest.approx((high - low) / 2,
+                                                                            rel=1e-3)
+    assert mean_ci([0.7]) == (0.7, None)
+    a, b = [0.8, 0.9, 0.85], [0.1, 0.3, 0.2]
+    diff, half = difference_ci(a, b)
+    ci = scipy.stats.ttest_ind(a, b, equal_var=False).confidence_interval(0.95)
+    assert diff == pytest.approx((ci.low + ci.high) / 2)
+    assert half == pytest.approx((ci.high - ci.low) / 2, rel=1e-6)
+
+
+def test_the_plan_covers_every_variant_reward_and_table_routine():
+    cells = make_plan({"toy": _spec()}, "test", (0, 1, 2))
+    assert [(c.path, c.routine, c.seeds) for c in cells] == [
+        ("toy/test/len8/terminal", "grid_rl", (0, 1, 2)),
+        ("toy/test/len8/terminal", "student", (0, 1, 2)),
+        ("toy/test/len4/terminal", "grid_rl", (0, 1, 2)),
+        ("toy/test/len4/terminal", "student", (0, 1, 2))]
+    with pytest.raises(ValueError, match="task 'toy' has no 'paper' scale"):
+        make_plan({"toy": _spec()}, "paper", (0,), only=["toy"])
+    # Every registered task declares the cpu and paper scales, over the paper's routines.
+    for spec in TASKS.values():
+        assert set(spec.scales) == {"cpu", "paper"}
+        assert spec.table_routines[0] == spec.teacher_routine
+        assert {"gridtopix", "directpix"} <= set(spec.table_routines)
+    assert [v["n"] for v in TASKS["predator_prey"].variants("cpu")] == [3, 6]
+
+
+def test_seeds_group_when_they_can_resume_together():
+    def st(chunk):
+        return SeedStatus(chunk, 10, False, 0.0)
+
+    assert seed_groups({0: st(0), 1: st(0), 2: st(0)}) == [[0, 1, 2]]
+    assert seed_groups({0: st(4), 1: st(5), 2: st(4)}) == [[0, 2, 1]]
+    assert seed_groups({0: st(0), 1: st(1), 2: st(7)}) == [[0], [1], [2]]
+    assert seed_groups({0: SeedStatus(10, 10, True, 1.0), 1: st(3)}) == [[1]]
+
+
+def test_reproduce_trains_seeds_together_resumes_and_tabulates(tmp_path, capsys):
+    spec = _spec()
+    results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
+    kw = dict(only=None, progress=False, command="reproduce test")
+    # Out of time before the first run: nothing trained, the status that asks to run again.
+    assert reproduce({"toy": spec}, "test", (0, 1), results, runs, time_limit=1e-6,
+                     **kw) == EXIT_TIME_LIMIT
+    assert not os.path.exists(os.path.join(runs, "toy/test/len8/terminal/grid_rl/seed0"))
+    assert reproduce({"toy": spec}, "test", (0, 1), results, runs, **kw) == 0
+    out = os.path.join(results, "toy/test/len8/terminal")
+    summary = json.load(open(os.path.join(out, "summary.json")))
+    assert sorted(summary["routines"]) == ["grid_rl", "grid_rl.seed1", "student", "student.seed1"]
+    assert summary["routines"]["student.seed1"]["teacher"] == os.path.join(
+        runs, "toy/test/len8/terminal/grid_rl/seed1")  # each seed learns from its own expert
+    with open(os.path.join(out, "student.seed1.metrics.jsonl")) as f:
+        records = [json.loads(line) for line in f]
+    assert all(r["seeds_together"] == 2 for r in records if r["kind"] == "train")
+    # The table: mean ± t-interval over the two seeds, recomputed here from the summary.
+    right = [summary["routines"][n]["@100%"]["right"] for n in ("student", "student.seed1")]
+    mean, half = mean_ci([100 * v for v in right])
+    tables = open(os.path.join(results, "TABLES.md")).read()
+    assert "## Scale `test`" in tables and "### Toy test, length 4" in tables
+    row = next(line for line in tables.splitlines() if line.startswith("| student | 0, 1 |"))
+    assert f"/ {mean:.1f} ± {half:.1f} |" in row
+    assert os.path.getsize(os.path.join(out, "seeds_curves.png")) > 10_000
+    # Again: everything is finished, nothing is trained.
+    capsys.readouterr()
+    mtime = os.path.getmtime(os.path.join(out, "student.metrics.jsonl"))
+    assert reproduce({"toy": spec}, "test", (0, 1), results, runs, **kw) == 0
+    assert "8 runs, 8 finished" in capsys.readouterr().err
+    assert os.path.getmtime(os.path.join(out, "student.metrics.jsonl")) == mtime
+
+
+def test_a_run_of_another_config_is_refused_before_any_compute(tmp_path):
+    spec = _spec()
+    results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
+    experiment.main(spec, ["--routine", "grid_rl", "--seed", "1", "--results", results,
+                           "--runs", runs, "--no-progress", "--set", "ppo.lr=0.01"])
+    with pytest.raises(RunError, match=r"grid_rl/seed1 holds a run of another config than the "
+                       r"plan's \(ppo.lr: 0.01 -> 0.00025"):
+        reproduce({"toy": spec}, "test", (0, 1), results, runs, progress=False)
+    assert not os.path.exists(os.path.join(runs, "toy/test/len8/terminal/grid_rl/seed0"))
+
+
+def test_the_finding_line_reads_the_interval():
+    spec = TASKS["pointnav"]
+
+    def summary(ours, theirs):
+        entries = {}
+        for routine, values in (("gridtopix", ours), ("directpix", theirs)):
+            for k, v in enumerate(values):
+                name = routine if k == 0 else f"{routine}.seed{k}"
+                entries[name] = {"@100%": {"spl": v}, "seed": k}
+        return {"routines": entries}
+
+    assert finding_line(spec, summary([0.6, 0.62, 0.58], [0.05, 0.1, 0.02])).endswith(
+        "gridtopix is ahead, as in the paper.")
+    assert finding_line(spec, summary([0.1, 0.12, 0.08], [0.5, 0.55, 0.6])).endswith(
+        "gridtopix is behind, unlike the paper.")
+    assert finding_line(spec, summary([0.6, 0.1, 0.3], [0.4, 0.2, 0.5])).endswith(
+        "the interval spans 0: not resolved with these seeds.")
+    assert finding_line(spec, summary([0.6], [])) is None

@@ -36,6 +36,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--runs", default="runs")
     p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                    help="stop (checkpointed) before this many seconds; the same command resumes")
+    p.add_argument("--together", default="auto", choices=("auto", "yes", "no"),
+                   help="train a routine's seeds at once (auto: on accelerators, not on CPUs, "
+                   "where one after another is faster)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--dry-run", action="store_true", help="print and check the plan only")
     p.add_argument("--tables-only", action="store_true",
@@ -63,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return reproduce(TASKS, args.scale, range(args.seeds), args.results, args.runs,
                          only=args.tasks, rewards=args.rewards, time_limit=args.time_limit,
-                         progress=not args.no_progress, dry_run=args.dry_run, command=command)
+                         progress=not args.no_progress, dry_run=args.dry_run, command=command,
+                         together={"auto": None, "yes": True, "no": False}[args.together])
     except RunError as err:
         raise SystemExit(f"error: {err}") from None
 

@@ -21,6 +21,8 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import jax
+
 from g2p_envs.core import wrap_for_training
 from g2p_jax import checkpoint
 from g2p_jax.errors import EXIT_TIME_LIMIT, RunError
@@ -196,10 +198,13 @@ def plan_lines(cells: Sequence[Cell], statuses: Sequence[Mapping[int, SeedStatus
     return lines
 
 
-def seed_groups(status: Mapping[int, SeedStatus]) -> list[list[int]]:
+def seed_groups(status: Mapping[int, SeedStatus], together: bool = True) -> list[list[int]]:
     """The unfinished seeds in groups that resume together: seeds within one chunk of each
-    other (the runner keeps the two newest checkpoints)."""
+    other (the runner keeps the two newest checkpoints); one group per seed unless
+    ``together``."""
     pending = sorted((s.chunk, k) for k, s in status.items() if not s.finished)
+    if not together:
+        return [[k] for _, k in sorted((c, k) for c, k in pending)]
     groups: list[list[int]] = []
     low = None
     for chunk, seed in pending:
@@ -213,9 +218,10 @@ def seed_groups(status: Mapping[int, SeedStatus]) -> list[list[int]]:
 
 def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
              status: Mapping[int, SeedStatus], progress: bool, deadline: float | None,
-             command: str) -> bool:
-    """Trains the unfinished seeds of ``cell`` (seeds that can resume together at once) and
-    records every finished seed not yet in its summary; False when the deadline stopped it."""
+             command: str, together: bool = True) -> bool:
+    """Trains the unfinished seeds of ``cell`` (seeds that can resume together at once, when
+    ``together``) and records every finished seed not yet in its summary; False when the
+    deadline stopped it."""
     spec, settings = cell.spec, cell.settings
     results_dir = os.path.join(results, cell.path)
     runs_dir = os.path.join(runs, cell.path)
@@ -223,7 +229,7 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
     metrics = {m.name: m.key for m in spec.metrics}
     plot, title = plot_options(spec), spec.title.format(**settings)
     info = run_info_of(spec, settings)
-    for group in seed_groups(status):
+    for group in seed_groups(status, together):
         configs = [cell.config(k) for k in group]
         prepared = [prepare_run(spec, cell.routine, runs_dir, _run_args(settings, k), env,
                                 joint=configs[0].net.joint) for k in group]
@@ -261,16 +267,26 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
 def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], results: str,
               runs: str, only: Sequence[str] | None = None, rewards: Sequence[str] | None = None,
               time_limit: float | None = None, progress: bool = True, dry_run: bool = False,
-              command: str = "") -> int:
+              command: str = "", together: bool | None = None) -> int:
     """Plans, checks, runs and tabulates ``scale`` (see the module docstring); returns the exit
     status: 0 when every run has finished, :data:`EXIT_TIME_LIMIT` when ``time_limit`` stopped
-    it (the same command resumes)."""
+    it (the same command resumes).
+
+    ``together``: train a routine's seeds at once (:func:`g2p_jax.runner.run_seeds`); default:
+    on accelerators, not on CPUs. Why: on 2 CPU cores three predator-prey cpu-1m expert seeds
+    together took 25 s per chunk against 4.8 s for one alone (about 1.7x the time of running
+    them one after another; not profiled: a likely cause is that under a seed vmap the
+    env's branches on per-seed values compute both sides)."""
+    if together is None:
+        together = jax.default_backend() != "cpu"
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + time_limit
     cells = make_plan(tasks, scale, seeds, only, rewards)
     statuses = [{k: seed_status(c, k, results, runs) for k in c.seeds} for c in cells]
     estimates = [estimate_seconds(c, s, results) for c, s in zip(cells, statuses, strict=True)]
-    print(f"plan: scale {scale}, seeds {list(seeds)}, on {device_name()}", file=sys.stderr)
+    print(f"plan: scale {scale}, seeds {list(seeds)} "
+          f"({'together' if together else 'one after another'}), on {device_name()}",
+          file=sys.stderr)
     for line in plan_lines(cells, statuses, estimates):
         print(line, file=sys.stderr)
     for cell in cells:  # sizes, devices and folders, before anything is built
@@ -303,7 +319,8 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
             envs = {key: cell.spec.build_env(cell.settings)}  # one world in memory at a time
         task = envs[key]
         env = wrap_for_training(task, cell.spec.reward_structures[cell.settings["reward"]])
-        if not run_cell(cell, results, runs, env, task, status, progress, deadline, command):
+        if not run_cell(cell, results, runs, env, task, status, progress, deadline, command,
+                        together):
             return EXIT_TIME_LIMIT
         finished += len(cell.seeds)
     write_tables(tasks, results, os.path.join(results, "TABLES.md"))

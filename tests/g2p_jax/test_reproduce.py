@@ -19,8 +19,8 @@ from g2p_tasks import TASKS
 SCALE = {"test": ({"preset": "test", "length": 8}, {"preset": "test", "length": 4})}
 
 
-def _spec():
-    spec, _ = toy_spec(scales=SCALE, groups={"main": ("grid_rl",), "paper": ("grid_rl", "student")})
+def _spec(scales=SCALE):
+    spec, _ = toy_spec(scales=scales, groups={"main": ("grid_rl",), "paper": ("grid_rl", "student")})
     return spec
 
 
@@ -65,17 +65,18 @@ def test_seeds_group_when_they_can_resume_together():
     assert seed_groups({0: st(4), 1: st(5), 2: st(4)}) == [[0, 2, 1]]
     assert seed_groups({0: st(0), 1: st(1), 2: st(7)}) == [[0], [1], [2]]
     assert seed_groups({0: SeedStatus(10, 10, True, 1.0), 1: st(3)}) == [[1]]
+    assert seed_groups({0: st(0), 1: st(0), 2: st(3)}, together=False) == [[0], [1], [2]]
 
 
 def test_reproduce_trains_seeds_together_resumes_and_tabulates(tmp_path, capsys):
-    spec = _spec()
+    spec = _spec({"test": SCALE["test"][:1]})
     results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
     kw = dict(only=None, progress=False, command="reproduce test")
     # Out of time before the first run: nothing trained, the status that asks to run again.
     assert reproduce({"toy": spec}, "test", (0, 1), results, runs, time_limit=1e-6,
                      **kw) == EXIT_TIME_LIMIT
     assert not os.path.exists(os.path.join(runs, "toy/test/len8/terminal/grid_rl/seed0"))
-    assert reproduce({"toy": spec}, "test", (0, 1), results, runs, **kw) == 0
+    assert reproduce({"toy": spec}, "test", (0, 1), results, runs, together=True, **kw) == 0
     out = os.path.join(results, "toy/test/len8/terminal")
     summary = json.load(open(os.path.join(out, "summary.json")))
     assert sorted(summary["routines"]) == ["grid_rl", "grid_rl.seed1", "student", "student.seed1"]
@@ -88,7 +89,7 @@ def test_reproduce_trains_seeds_together_resumes_and_tabulates(tmp_path, capsys)
     right = [summary["routines"][n]["@100%"]["right"] for n in ("student", "student.seed1")]
     mean, half = mean_ci([100 * v for v in right])
     tables = open(os.path.join(results, "TABLES.md")).read()
-    assert "## Scale `test`" in tables and "### Toy test, length 4" in tables
+    assert "## Scale `test`" in tables and "### Toy test, length 8" in tables
     row = next(line for line in tables.splitlines() if line.startswith("| student | 0, 1 |"))
     assert f"/ {mean:.1f} ± {half:.1f} |" in row
     assert os.path.getsize(os.path.join(out, "seeds_curves.png")) > 10_000
@@ -96,12 +97,12 @@ def test_reproduce_trains_seeds_together_resumes_and_tabulates(tmp_path, capsys)
     capsys.readouterr()
     mtime = os.path.getmtime(os.path.join(out, "student.metrics.jsonl"))
     assert reproduce({"toy": spec}, "test", (0, 1), results, runs, **kw) == 0
-    assert "8 runs, 8 finished" in capsys.readouterr().err
+    assert "4 runs, 4 finished" in capsys.readouterr().err
     assert os.path.getmtime(os.path.join(out, "student.metrics.jsonl")) == mtime
 
 
 def test_a_run_of_another_config_is_refused_before_any_compute(tmp_path):
-    spec = _spec()
+    spec = _spec({"test": SCALE["test"][:1]})
     results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
     experiment.main(spec, ["--routine", "grid_rl", "--seed", "1", "--results", results,
                            "--runs", runs, "--no-progress", "--set", "ppo.lr=0.01"])

@@ -53,14 +53,65 @@ def make_evaluate(
     env = scoring_env(env)
     num_agents = env.num_agents
     rows = rows_of(network, env)
-    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
-    if not env.has_eval_episodes:
-        raise ValueError(f"{type(env.unwrapped).__name__} has no fixed evaluation episodes "
-                         "(reset_eval, num_eval_episodes) to score a policy on")
     policy_metric_names = POLICY_METRICS if env.has_coordination else ()
     if policy_metric_names and not isinstance(env, EpisodeStats):
         raise ValueError("scoring a policy's coordination needs episode lengths: evaluate the "
                          "env as trained (wrap_for_training)")
+
+    def act(params, state, env_params, carry, t, key):
+        n = jax.tree.leaves(state)[0].shape[0]
+        obs = rows.obs(env_view(env, view, state, env_params))
+        start = rows.start(jnp.full((n,), t == 0))
+        carry, pi, _ = network.apply(params, obs, carry, start)
+        action = pi.mode() if deterministic else pi.sample(seed=key)
+        scores = coordination_scores(env, state, env_params, pi, rows) if policy_metric_names \
+            else {}
+        return rows.env_action(action), carry, scores
+
+    return _episodes_evaluate(env, act, lambda n: initial_carry(network, n, num_agents),
+                              policy_metric_names, split, block_size)
+
+
+def make_evaluate_actor(env: Env, act: Any, split: str = "val", block_size: int | None = None):
+    """Builds ``evaluate(env_params, key) -> dict of f32[num_episodes] metrics`` of a policy
+    without params or memory on the fixed episodes, as :func:`make_evaluate` scores networks:
+    ``act(key, state [B], env_params) -> int32[B, A]`` actions from the (scoring) env's states,
+    e.g. :func:`oracle_actor` or :func:`random_actor`."""
+    env = scoring_env(env)
+
+    def step_act(params, state, env_params, carry, t, key):
+        return act(key, state, env_params), carry, {}
+
+    evaluate = _episodes_evaluate(env, step_act, lambda n: None, (), split, block_size)
+    return lambda env_params, key: evaluate(None, env_params, key)
+
+
+def oracle_actor(env: Env) -> Any:
+    """The env's privileged ``oracle_action`` as an actor of :func:`make_evaluate_actor`."""
+    if not env.has_oracle:
+        raise ValueError(f"{type(env.unwrapped).__name__} has no oracle_action")
+    return lambda key, state, env_params: jax.vmap(
+        env.oracle_action, in_axes=(0, None))(state, env_params).astype(jnp.int32)
+
+
+def random_actor(env: Env) -> Any:
+    """Uniform random actions, per agent, as an actor of :func:`make_evaluate_actor`."""
+    def act(key, state, env_params):
+        n = jax.tree.leaves(state)[0].shape[0]
+        return jax.random.randint(key, (n, env.num_agents), 0, env.num_actions)
+
+    return act
+
+
+def _episodes_evaluate(env: Env, act: Any, init_carry: Any, score_names: tuple[str, ...],
+                       split: str, block_size: int | None):
+    """The episode loop of :func:`make_evaluate` for any ``act(params, state [B], env_params,
+    carry, t, key) -> (int32[B, A] actions, carry, {name: f32[B] per-step scores})`` with
+    ``init_carry(B)``; the scores of ``score_names`` are averaged over each episode's steps."""
+    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    if not env.has_eval_episodes:
+        raise ValueError(f"{type(env.unwrapped).__name__} has no fixed evaluation episodes "
+                         "(reset_eval, num_eval_episodes) to score a policy on")
     num = env.num_eval_episodes(split)
     block_size = block_size or env.eval_block_size or num
     if block_size < 1:
@@ -70,11 +121,10 @@ def make_evaluate(
     def episodes(params: Any, env_params: Any, index: jax.Array, key: jax.Array):
         n = index.shape[0]
         state, ts = jax.vmap(env.reset_eval, in_axes=(0, None, None))(index, env_params, split)
-        carry = initial_carry(network, n, num_agents)
+        carry = init_carry(n)
         finished = jnp.zeros((n,), bool)
         metrics = jax.tree.map(jnp.zeros_like, ts.metrics)
-
-        policy_sums = {name: jnp.zeros((n,), jnp.float32) for name in policy_metric_names}
+        score_sums = {name: jnp.zeros((n,), jnp.float32) for name in score_names}
 
         def cond(loop):
             t, _, _, finished, _, _, _ = loop
@@ -83,24 +133,17 @@ def make_evaluate(
         def body(loop):
             t, state, carry, finished, metrics, sums, key = loop
             key, key_act, key_step = jax.random.split(key, 3)
-            obs = rows.obs(env_view(env, view, state, env_params))
-            start = rows.start(jnp.full((n,), t == 0))
-            carry, pi, _ = network.apply(params, obs, carry, start)
-            action = pi.mode() if deterministic else pi.sample(seed=key_act)
-            if policy_metric_names:
-                scores = coordination_scores(env, state, env_params, pi, rows)
-                sums = {k: v + jnp.where(finished, 0.0, scores[k]) for k, v in sums.items()}
-            state, ts = step(
-                jax.random.split(key_step, n), state, rows.env_action(action), env_params,
-            )
+            action, carry, scores = act(params, state, env_params, carry, t, key_act)
+            sums = {k: v + jnp.where(finished, 0.0, scores[k]) for k, v in sums.items()}
+            state, ts = step(jax.random.split(key_step, n), state, action, env_params)
             new = jnp.logical_and(ts.done, ~finished)
             metrics = jax.tree.map(lambda m, v: jnp.where(new, v, m), metrics, ts.metrics)
             return t + 1, state, carry, jnp.logical_or(finished, ts.done), metrics, sums, key
 
-        loop = (jnp.asarray(0), state, carry, finished, metrics, policy_sums, key)
+        loop = (jnp.asarray(0), state, carry, finished, metrics, score_sums, key)
         _, _, _, finished, metrics, sums, _ = jax.lax.while_loop(cond, body, loop)
         out = {**metrics, "finished": finished.astype(jnp.float32)}
-        if policy_metric_names:
+        if score_names:
             steps = jnp.maximum(metrics["length"], 1.0)
             out.update({k: v / steps for k, v in sums.items()})
         return out

@@ -28,6 +28,7 @@ from jax.sharding import Mesh
 from g2p_envs.core import Env, wrap_for_training
 from g2p_jax.checkpoint import aside_path, latest_step, load_policy
 from g2p_jax.errors import EXIT_TIME_LIMIT, RunError
+from g2p_jax.evaluate import make_evaluate_actor, oracle_actor, random_actor, summarize
 from g2p_jax.networks import COMPUTE_DTYPES
 from g2p_jax.parallel import make_mesh
 from g2p_jax.rollout import Teacher, oracle_teacher, policy_teacher
@@ -305,7 +306,7 @@ def _merge_from_disk(summary: dict, path: str, keep: str) -> None:
             summary["routines"][name] = entry
 
 
-def _write_json_atomic(path: str, obj: dict) -> None:
+def write_json_atomic(path: str, obj: dict) -> None:
     """Write strict JSON through a temporary file and a rename, so a reader never sees half a
     file."""
     tmp = f"{path}.tmp{os.getpid()}"
@@ -405,7 +406,7 @@ def record_run(
         "seed": cfg.seed,
     }
     _merge_from_disk(summary, os.path.join(results_dir, "summary.json"), keep=routine)
-    _write_json_atomic(os.path.join(results_dir, "summary.json"), summary)
+    write_json_atomic(os.path.join(results_dir, "summary.json"), summary)
     if table is not None:
         with open(os.path.join(results_dir, "table.md"), "w") as f:
             f.write(table(summary))
@@ -426,6 +427,21 @@ def record_run(
 
 def _number(value: Any) -> str:
     return "-" if value is None else f"{value:.3f}"
+
+
+def evaluate_references(spec: TaskSpec, env: Env, env_params: Any) -> dict[str, dict]:
+    """``{kind: {"label", metric name: value}}``: each of ``spec``'s reference policies
+    (:attr:`TaskSpec.references`) scored on the fixed episodes of its evaluation split, on
+    ``env`` as trained (its reward structure), with key 0. A results folder's summary keeps
+    them once scored (they depend on its settings alone); delete its ``references`` entry to
+    score them again."""
+    out = {}
+    for kind, label in spec.references.items():
+        actor = oracle_actor(env) if kind == "oracle" else random_actor(env)
+        evaluate = jax.jit(make_evaluate_actor(env, actor, spec.eval_split))
+        ev = summarize(evaluate(env_params, jax.random.PRNGKey(0)))
+        out[kind] = {"label": label, **{m.name: ev[m.key] for m in spec.metrics}}
+    return out
 
 
 def plot_options(spec: TaskSpec) -> dict:
@@ -472,7 +488,21 @@ def summary_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) ->
             cells += [" / ".join(m.format(v, scaled=True) for v in numbers[m.name])
                       if numbers.get(m.name) else "-" for m in in_paper]
         lines.append("| " + " | ".join(cells) + " |")
+    lines += reference_rows(spec, summary, len(header) - 1 - len(spec.metrics))
     return "\n".join(lines) + "\n"
+
+
+def reference_rows(spec: TaskSpec, summary: dict, blanks: int, seeds_column: bool = False
+                   ) -> list[str]:
+    """Table rows of the reference policies in ``summary`` (see :func:`evaluate_references`):
+    each metric at its last evaluation slot (they do not train), then ``blanks`` empty cells."""
+    rows = []
+    for ref in summary.get("references", {}).values():
+        cells = [f"{ref['label']} (reference)", *(["-"] if seeds_column else [])]
+        cells += [" / ".join(["-"] * (len(m.at) - 1) + [m.format(ref.get(m.name))])
+                  for m in spec.metrics]
+        rows.append("| " + " | ".join(cells + ["-"] * blanks) + " |")
+    return rows
 
 
 # A budget that whole chunks of updates change by more than this share is refused.
@@ -617,6 +647,8 @@ def _main(spec: TaskSpec, argv: list[str] | None) -> dict:
     env = wrap_for_training(task, spec.reward_structures[args.reward])
     print(f"built {title} in {time.perf_counter() - t0:.1f}s on {device_name()}",
           file=sys.stderr)
+    if spec.references and set(summary.get("references", {})) != set(spec.references):
+        summary["references"] = evaluate_references(spec, env, task.default_params)
     mesh = mesh_for(args.devices)
     summary["devices"] = 1 if mesh is None else mesh.size
     plot = plot_options(spec)

@@ -31,16 +31,19 @@ from g2p_jax.experiment import (
     check_plan,
     check_teacher,
     device_name,
+    evaluate_references,
     load_summary,
     plot_options,
     prepare_run,
     read_summary,
     record_run,
+    reference_rows,
     result_name,
     run_folder,
     run_info_of,
     summary_table,
     time_left,
+    write_json_atomic,
 )
 from g2p_jax.routines import TrainConfig
 from g2p_jax.runner import _normalized, _read_jsonl, config_differences, run_seeds
@@ -229,6 +232,11 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
     metrics = {m.name: m.key for m in spec.metrics}
     plot, title = plot_options(spec), spec.title.format(**settings)
     info = run_info_of(spec, settings)
+    summary_path = os.path.join(results_dir, "summary.json")
+    stored = read_summary(summary_path) or {"routines": {}}
+    if spec.references and set(stored.get("references", {})) != set(spec.references):
+        stored["references"] = evaluate_references(spec, env, task.default_params)
+        write_json_atomic(summary_path, stored)
     for group in seed_groups(status, together):
         configs = [cell.config(k) for k in group]
         prepared = [prepare_run(spec, cell.routine, runs_dir, _run_args(settings, k), env,
@@ -240,9 +248,8 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
                           progress_metrics=plot["metrics"], name=cell.routine)
         for seed, cfg, (run_dir, _, teacher_path), ev in zip(group, configs, prepared, evals,
                                                              strict=True):
-            summary = load_summary(results_dir, command)
-            done = record_run(cfg, ev, summary, results_dir, run_dir, command, metrics,
-                              teacher_path=teacher_path,
+            done = record_run(cfg, ev, load_summary(results_dir, command), results_dir,
+                              run_dir, command, metrics, teacher_path=teacher_path,
                               table=lambda s: summary_table(spec, s, settings), title=title,
                               plot=plot, name=cell.name(seed))
             if done is None:
@@ -412,6 +419,7 @@ def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> s
         rows.append("| " + " | ".join(cells) + " |")
     if not rows:
         return None
+    rows += reference_rows(spec, summary, len(header) - 2 - len(spec.metrics), seeds_column=True)
     lines = [spec.caption.format(**settings, device=", ".join(sorted(devices))),
              "Mean ± half-width of the 95% t-interval over seeds.", "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header), *rows]

@@ -30,6 +30,8 @@ from g2p_jax.runner import make_run_evaluate
 
 # The evaluations recorded as a run's headline numbers in summary.json (and shown in tables).
 HEADLINE_FRACS = ("@10%", "@100%")
+# The kinds of reference policy a task's tables can show (TaskSpec.references).
+REFERENCE_KINDS = ("random", "oracle")
 # Names of the shared command-line options and settings a task option must not take.
 RESERVED = ("routine", "reward", "preset", "steps", "seed", "teacher", "results", "runs",
             "fresh", "no_progress", "devices", "time_limit", "compute_dtype", "encode_chunks",
@@ -177,6 +179,9 @@ class TaskSpec:
             ``"paper"``), the task's variants at it: each a preset and task options, e.g.
             ``{"preset": "cpu", "n": 6}``. Reproduced are the routines of the group
             ``"paper"`` (default: every routine) under every reward structure.
+        references: policies without learning scored on the same episodes as reference rows
+            of the tables, by kind (``"random"``: uniform actions; ``"oracle"``: the env's
+            ``oracle_action``) with their row labels, e.g. ``{"oracle": "scripted chaser"}``.
     """
 
     name: str
@@ -201,6 +206,7 @@ class TaskSpec:
     eval_split: str = "val"
     pixel_fields: tuple[str, ...] = ()
     scales: Mapping[str, tuple[Mapping[str, Any], ...]] = dataclasses.field(default_factory=dict)
+    references: Mapping[str, str] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         def fail(msg: str) -> None:
@@ -249,6 +255,8 @@ class TaskSpec:
                             device="cpu")
             except (KeyError, IndexError) as err:
                 fail(f"{text!r} names an unknown setting {err}")
+        if not set(self.references) <= set(REFERENCE_KINDS):
+            fail(f"references {sorted(self.references)} must be among {REFERENCE_KINDS}")
         for scale, variants in self.scales.items():
             for variant in variants:
                 unknown = set(variant) - {"preset", *option_names}

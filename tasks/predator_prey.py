@@ -153,6 +153,7 @@ SPEC = TaskSpec(
     eval_split="val",
     # The pixel routines at 1M steps on CPUs (at the cpu preset's 0.3M GridToPix had not
     # started to chase).
+    references={"random": "random policy", "oracle": "scripted chaser"},
     scales={"cpu": ({"preset": "cpu-1m", "n": 3}, {"preset": "cpu-1m", "n": 6}),
             "paper": ({"preset": "paper", "n": 3}, {"preset": "paper", "n": 6})},
 )

@@ -138,6 +138,23 @@ class PredatorPrey(Env):
         dist = jnp.linalg.norm(nxt[:, :, None] - predators[None, None], axis=-1).min(-1)
         return jnp.argmax(dist - bound_penalty(nxt), axis=-1).astype(jnp.int32)
 
+    def oracle_action(self, state: PredatorPreyState, params: PredatorPreyParams) -> jax.Array:
+        """int32[n]: a scripted chaser (the task's reference policy and privileged teacher).
+        Predator i pursues prey ``i mod P`` (so at n = 6 three predators close in on each of
+        the two prey): it takes the action whose one-step prediction (its own damped, clipped
+        motion) is nearest that prey's position one step ahead at its current velocity. Blind
+        to landmarks and to the prey's escape."""
+        cfg, n = self.cfg, self.cfg.num_predators
+        pos, vel = state.pos[:n], state.vel[:n]
+        v = (1.0 - cfg.damping) * vel[:, None] + DIRECTIONS[None] * cfg.predator_accel * cfg.dt
+        speed = jnp.linalg.norm(v, axis=-1, keepdims=True)
+        v = v * jnp.minimum(1.0, cfg.predator_max_speed / jnp.maximum(speed, 1e-12))
+        nxt = pos[:, None] + cfg.dt * v  # [n, 5, 2]
+        prey = state.pos[n:] + cfg.dt * state.vel[n:]  # [P, 2]
+        target = prey[jnp.arange(n) % self.num_prey]  # [n, 2]
+        return jnp.argmin(jnp.linalg.norm(nxt - target[:, None], axis=-1), axis=-1).astype(
+            jnp.int32)
+
     def collisions(self, pos: jax.Array) -> jax.Array:
         """f32[] number of overlapping predator-prey pairs (MPE's is_collision)."""
         n, sizes = self.cfg.num_predators, self.physics.sizes

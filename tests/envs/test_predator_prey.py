@@ -1,5 +1,7 @@
-"""Predator-prey: MPE's update rule on MJX, collisions and rewards, the escape policy, views."""
+"""Predator-prey: MPE's update rule on MJX, collisions and rewards, the escape policy, the
+scripted chaser, views."""
 
+import dataclasses
 import functools
 
 import chex
@@ -122,6 +124,24 @@ def test_escape_policy_runs_from_the_nearest_predator():
     s = e.init_state(jnp.array([[0.85, 0.0], [-0.9, -0.9], [-0.9, -0.5], [1.05, 0.0]]),
                      landmarks)
     assert int(jitted("prey_actions")(KEY, s)[0]) in (UP, DOWN, LEFT)
+
+
+def test_the_scripted_chaser_heads_for_its_assigned_prey():
+    e = env()
+    landmarks = jnp.array([[-0.9, 0.9], [0.9, -0.9]])
+    # The prey at the origin: a predator on its left goes right, one above goes down, one
+    # below goes up.
+    s = e.init_state(jnp.array([[-0.5, 0.0], [0.0, 0.5], [0.0, -0.5], [0.0, 0.0]]), landmarks)
+    assert jitted("oracle_action")(s, e.default_params).tolist() == [RIGHT, DOWN, UP]
+    # A moving prey is led: a predator straight below a prey running right goes right first.
+    s = s.replace(pos=jnp.array([[0.0, -0.05], [0.8, 0.8], [-0.8, 0.8], [0.0, 0.0]]),
+                  vel=jnp.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [1.2, 0.0]]))
+    assert int(jitted("oracle_action")(s, e.default_params)[0]) == RIGHT
+    # n = 6: predator i chases prey i mod 2, even ones the prey on the left.
+    six = PredatorPrey(dataclasses.replace(PRESETS["test"], num_predators=6))
+    pos = jnp.array([[0.0, 0.0]] * 6 + [[-0.6, 0.0], [0.6, 0.0]])
+    act = jax.jit(six.oracle_action)(six.init_state(pos, landmarks), six.default_params)
+    assert act.tolist() == [LEFT, RIGHT] * 3
 
 
 def _hits_and_shaping(pos, cfg):

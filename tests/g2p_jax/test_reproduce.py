@@ -19,8 +19,9 @@ from g2p_tasks import TASKS
 SCALE = {"test": ({"preset": "test", "length": 8}, {"preset": "test", "length": 4})}
 
 
-def _spec(scales=SCALE):
-    spec, _ = toy_spec(scales=scales, groups={"main": ("grid_rl",), "paper": ("grid_rl", "student")})
+def _spec(scales=SCALE, **changes):
+    spec, _ = toy_spec(scales=scales, groups={"main": ("grid_rl",),
+                                              "paper": ("grid_rl", "student")}, **changes)
     return spec
 
 
@@ -69,7 +70,7 @@ def test_seeds_group_when_they_can_resume_together():
 
 
 def test_reproduce_trains_seeds_together_resumes_and_tabulates(tmp_path, capsys):
-    spec = _spec({"test": SCALE["test"][:1]})
+    spec = _spec({"test": SCALE["test"][:1]}, references={"oracle": "always right"})
     results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
     kw = dict(only=None, progress=False, command="reproduce test")
     # Out of time before the first run: nothing trained, the status that asks to run again.
@@ -92,6 +93,8 @@ def test_reproduce_trains_seeds_together_resumes_and_tabulates(tmp_path, capsys)
     assert "## Scale `test`" in tables and "### Toy test, length 8" in tables
     row = next(line for line in tables.splitlines() if line.startswith("| student | 0, 1 |"))
     assert f"/ {mean:.1f} ± {half:.1f} |" in row
+    # The reference row: the toy's oracle acts right in every episode.
+    assert "| always right (reference) | - | - / 100.0 | 1.000 |" in tables
     assert os.path.getsize(os.path.join(out, "seeds_curves.png")) > 10_000
     # Again: everything is finished, nothing is trained.
     capsys.readouterr()

@@ -235,6 +235,7 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
     summary_path = os.path.join(results_dir, "summary.json")
     stored = read_summary(summary_path) or {"routines": {}}
     if spec.references and set(stored.get("references", {})) != set(spec.references):
+        stored = load_summary(results_dir, command)  # stamped with this device and command
         stored["references"] = evaluate_references(spec, env, task.default_params)
         write_json_atomic(summary_path, stored)
     for group in seed_groups(status, together):
@@ -305,7 +306,7 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
         return 0
     total = sum(len(c.seeds) for c in cells)
     envs: dict[tuple[str, str], Any] = {}
-    finished = 0
+    finished = sum(s.finished for status in statuses for s in status.values())
     for cell in cells:
         status = {k: seed_status(cell, k, results, runs) for k in cell.seeds}
         pending = [k for k, s in status.items() if not s.finished]
@@ -315,6 +316,10 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
         if pending and time_left(deadline) is not None and time_left(deadline) <= 0:
             print("--time-limit reached; run again to resume", file=sys.stderr)
             return EXIT_TIME_LIMIT
+        stored = read_summary(os.path.join(results, cell.path, "summary.json")) or {}
+        if (not pending and all(s.recorded for s in status.values())
+                and set(stored.get("references", {})) == set(cell.spec.references)):
+            continue  # nothing to train, record or score: no env to build
         if cell.spec.routines[cell.routine].needs_policy_teacher:
             for k in pending:
                 teacher = os.path.join(runs, cell.path,
@@ -329,7 +334,7 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
         if not run_cell(cell, results, runs, env, task, status, progress, deadline, command,
                         together):
             return EXIT_TIME_LIMIT
-        finished += len(cell.seeds)
+        finished += len(pending)
     write_tables(tasks, results, os.path.join(results, "TABLES.md"))
     print(f"wrote {os.path.join(results, 'TABLES.md')}", file=sys.stderr)
     return 0

@@ -70,6 +70,7 @@ def copy_of(expert, tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow  # test_runner.py pins the same stop in-process, in a second
 def test_a_diverging_run_stops_at_once_with_one_line_and_strict_json(tmp_path, cache):
     proc = cli(cache, *EXPERT, *folders(tmp_path), "--set", "ppo.lr=1e30")
     assert proc.returncode == 1
@@ -118,6 +119,7 @@ def test_a_predator_prey_teacher_of_another_n_is_refused_and_the_bar_shows_its_m
     assert "it was trained with n=3, this run has 6" in last_line(proc)
 
 
+@pytest.mark.slow  # test_checkpoint.py pins the fallback in-process
 def test_a_corrupted_latest_checkpoint_falls_back_to_the_previous_step(tmp_path, cache, expert):
     root = copy_of(expert, tmp_path)
     ckpt = root / RUN / "checkpoints"

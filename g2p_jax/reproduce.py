@@ -345,10 +345,15 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
 FINDING = ("gridtopix", "directpix")
 
 
-def _seed_entries(summary: dict, routine: str) -> dict[int, dict]:
-    """``{seed: summary entry}`` of ``routine``'s preset-budget runs in ``summary``."""
+def _seed_entries(summary: dict, routine: str, spec: TaskSpec | None = None
+                  ) -> dict[int, dict]:
+    """``{seed: summary entry}`` of ``routine``'s preset-budget runs in ``summary``; with
+    ``spec``, only entries that report every headline metric of it (an entry without one was
+    recorded by an earlier version of the task, under other metrics)."""
     out = {}
     for name, entry in summary["routines"].items():
+        if spec is not None and not all(m.name in entry.get("@100%", {}) for m in spec.metrics):
+            continue
         if name == routine:
             out[entry.get("seed", 0)] = entry
         elif name.startswith(routine + ".seed") and name[len(routine) + 5:].isdigit():
@@ -368,9 +373,9 @@ def finding_line(spec: TaskSpec, summary: dict) -> str | None:
     routine has no finished run."""
     ours, theirs = FINDING
     metric = spec.metrics[0]
-    a = [e["@100%"][metric.name] for e in _seed_entries(summary, ours).values()
+    a = [e["@100%"][metric.name] for e in _seed_entries(summary, ours, spec).values()
          if e.get("@100%", {}).get(metric.name) is not None]
-    b = [e["@100%"][metric.name] for e in _seed_entries(summary, theirs).values()
+    b = [e["@100%"][metric.name] for e in _seed_entries(summary, theirs, spec).values()
          if e.get("@100%", {}).get(metric.name) is not None]
     if not a or not b:
         return None
@@ -402,7 +407,7 @@ def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> s
               *(f"{paper.label}: {m.heading}" for m in in_paper if paper is not None)]
     rows, devices = [], set()
     for name in spec.table_routines:
-        entries = _seed_entries(summary, name)
+        entries = _seed_entries(summary, name, spec)
         if not entries:
             continue
         cells = [name, ", ".join(str(k) for k in entries)]
@@ -443,8 +448,10 @@ def write_tables(tasks: Mapping[str, TaskSpec], results: str, out_path: str,
     from g2p_jax.plots import plot_seed_bands
 
     out = ["# Tables", "",
-           "Made by `python experiments/reproduce.py --scale SCALE` (see each table's runs for "
-           "the commands, devices and times). Values are x100 where the paper's are percentages.",
+           "Written by `python experiments/reproduce.py --scale SCALE` from the runs recorded in "
+           "each results folder (by it or by the task's script: each folder's `summary.json` "
+           "names every run's command, device and time). Values are x100 where the paper's "
+           "are percentages.",
            ""]
     root = os.path.dirname(os.path.abspath(out_path))
     if scales is None:
@@ -464,7 +471,7 @@ def write_tables(tasks: Mapping[str, TaskSpec], results: str, out_path: str,
                         continue
                     plot = plot_options(spec)
                     runs = {name: [result_name(name, k, None)
-                                   for k in _seed_entries(summary, name)]
+                                   for k in _seed_entries(summary, name, spec)]
                             for name in spec.table_routines}
                     png = plot_seed_bands(folder, runs, os.path.join(folder, "seeds_curves.png"),
                                           plot["metrics"], title=spec.title.format(**settings),

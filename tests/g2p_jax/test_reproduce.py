@@ -133,3 +133,7 @@ def test_the_finding_line_reads_the_interval():
     assert finding_line(spec, summary([0.6, 0.1, 0.3], [0.4, 0.2, 0.5])).endswith(
         "the interval spans 0: not resolved with these seeds.")
     assert finding_line(spec, summary([0.6], [])) is None
+    # An entry an earlier version recorded under other metrics is left out.
+    old = summary([0.6, 0.62, 0.58], [0.05, 0.1, 0.02])
+    old["routines"]["gridtopix.seed3"] = {"@100%": {"reward": 0.9}, "seed": 3}
+    assert "3 and 3 seeds" in finding_line(spec, old)

@@ -123,7 +123,7 @@ def test_the_finding_line_reads_the_interval():
         for routine, values in (("gridtopix", ours), ("directpix", theirs)):
             for k, v in enumerate(values):
                 name = routine if k == 0 else f"{routine}.seed{k}"
-                entries[name] = {"@100%": {"spl": v}, "seed": k}
+                entries[name] = {"@100%": {"spl": v, "success": v}, "seed": k}
         return {"routines": entries}
 
     assert finding_line(spec, summary([0.6, 0.62, 0.58], [0.05, 0.1, 0.02])).endswith(

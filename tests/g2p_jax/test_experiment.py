@@ -17,7 +17,7 @@ def test_a_recorded_summary_keeps_what_another_process_wrote(tmp_path):
         json.dump({"routines": {"expert": {"spl": 0.7}, "gridtopix": {"spl": 0.6}}}, f)
     mine["routines"]["directpix"] = {"spl": 0.1}
     experiment._merge_from_disk(mine, path, keep="directpix")
-    experiment._write_json_atomic(path, mine)
+    experiment.write_json_atomic(path, mine)
     with open(path) as f:
         on_disk = json.load(f)
     assert on_disk["routines"] == {"expert": {"spl": 0.7}, "gridtopix": {"spl": 0.6},

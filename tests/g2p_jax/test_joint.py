@@ -122,6 +122,7 @@ def test_a_mixture_of_marginals_learns_the_coordination_a_product_cannot(core):
     assert float(metrics["entropy"]) > 0.8
 
 
+@pytest.mark.slow  # a learning run; test_distill.py's per-agent distillation runs in CI
 def test_gridtopix_distills_a_joint_teacher_into_a_pixel_student():
     teacher_trainer, teacher_state, _, teacher_eval = _trained(K, "gru")
     env = _env()
@@ -154,6 +155,7 @@ def test_the_oracle_teaches_a_joint_student_as_a_joint_teacher_only():
     Trainer(cfg, env, teacher)  # accepted
 
 
+@pytest.mark.slow  # test_seeds.py pins seeds vmapped against seeds alone in CI
 def test_jit_vmap_train_over_seeds_equals_separate_runs():
     env = _env()
     # Two chunks of 8 updates: the whole run is one traced program (chunks unrolled).

@@ -72,17 +72,17 @@ def test_seeds_together_match_each_seed_alone(env, alone, tmp_path):
     assert not np.allclose(p3, p5)
 
 
-def test_interrupted_seeds_resume_exactly_and_one_ahead_is_rewound(env, tmp_path):
-    dirs = [str(tmp_path / "s0"), str(tmp_path / "s1")]
-    cfgs = [_config(0), _config(1)]
-    whole = run_seeds(cfgs, env, env.default_params, [str(tmp_path / "w0"), str(tmp_path / "w1")],
-                      progress=False)
+def test_interrupted_seeds_resume_exactly_and_one_ahead_is_rewound(env, alone, tmp_path):
+    dirs = [str(tmp_path / "s3"), str(tmp_path / "s5")]
+    cfgs = [_config(3), _config(5)]
     run_seeds(cfgs, env, env.default_params, dirs, progress=False, max_chunks=1)
-    # Seed 1 gets one chunk further alone (as if a crash fell between the two seeds' saves).
+    # Seed 5 gets one chunk further alone (as if a crash fell between the two seeds' saves).
     run(cfgs[1], env, env.default_params, dirs[1], progress=False, max_chunks=1)
     assert checkpoint.latest_step(f"{dirs[1]}/checkpoints") == 2
     resumed = run_seeds(cfgs, env, env.default_params, dirs, progress=False)
-    for got, want in zip(resumed, whole, strict=True):
+    # Each ends where its uninterrupted run alone ends.
+    for seed, got in zip((3, 5), resumed, strict=True):
+        want = alone[seed][0]
         for k in want["@100%"]:
             np.testing.assert_allclose(got["@100%"][k], want["@100%"][k], rtol=1e-4, atol=1e-5)
     assert [r["chunk"] for r in _records(dirs[1]) if r["kind"] == "train"] == [0, 1, 2]

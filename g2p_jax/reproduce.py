@@ -152,20 +152,27 @@ def estimate_seconds(cell: Cell, status: Mapping[int, SeedStatus], results: str
                      ) -> float | None:
     """Seconds the unfinished seeds of ``cell`` still need, one after another, from the time
     per chunk of a finished run of the same routine and settings (a seed's own, or any seed's
-    committed metrics); None when no run to go by exists."""
+    recorded metrics; else one under another reward structure); None when no run to go by
+    exists."""
     per_chunk = None
     for s in status.values():
         if s.finished and s.chunks:
             per_chunk = s.seconds / s.chunks
             break
-    if per_chunk is None:
+    # The same routine and settings first, then the same routine under the other rewards.
+    folders = [cell.path] + [cell.spec.path({**cell.settings, "reward": r})
+                             for r in cell.spec.reward_structures
+                             if r != cell.settings["reward"]]
+    for folder in folders if per_chunk is None else ():
         for seed in range(10):
-            path = os.path.join(results, cell.path, f"{cell.name(seed)}.metrics.jsonl")
+            path = os.path.join(results, folder, f"{cell.name(seed)}.metrics.jsonl")
             records = _read_jsonl(path)
             chunks = {r["chunk"] for r in records if r["kind"] == "train"}
             if chunks and len(chunks) == cell.config(0).num_chunks:
                 per_chunk = sum(r["seconds"] for r in records) / len(chunks)
                 break
+        if per_chunk is not None:
+            break
     if per_chunk is None:
         return None
     return sum((s.chunks - s.chunk) * per_chunk for s in status.values())

@@ -46,7 +46,7 @@ from g2p_jax.experiment import (
     write_json_atomic,
 )
 from g2p_jax.routines import TrainConfig
-from g2p_jax.runner import _normalized, _read_jsonl, config_differences, run_seeds
+from g2p_jax.runner import config_differences, normalized_config, read_jsonl, run_seeds
 from g2p_jax.stats import difference_ci, mean_ci
 from g2p_jax.tasks import TaskSpec
 
@@ -131,20 +131,21 @@ def seed_status(cell: Cell, seed: int, results: str, runs: str) -> SeedStatus:
     entry = summary["routines"].get(cell.name(seed))
     step = checkpoint.latest_step(ckpt) or 0
     if step:
-        stored = _normalized(TrainConfig.from_dict(checkpoint.read_config(ckpt, step)["train"]))
-        differ = config_differences(stored, _normalized(cfg))
+        stored = normalized_config(
+            TrainConfig.from_dict(checkpoint.read_config(ckpt, step)["train"]))
+        differ = config_differences(stored, normalized_config(cfg))
         if differ:
             raise RunError(f"{cell.run_dir(runs, seed)} holds a run of another config than the "
                            f"plan's ({'; '.join(differ[:3])}); move it away or give other "
                            "--runs")
     run_metrics = os.path.join(cell.run_dir(runs, seed), "metrics.jsonl")
-    records = _read_jsonl(run_metrics)
+    records = read_jsonl(run_metrics)
     seconds = sum(r["seconds"] for r in records if r["chunk"] < step)
     # Recorded: its summary entry exists and the results hold this run's metrics (not those
     # of an earlier run under the same name).
     copy = os.path.join(results, cell.path, f"{cell.name(seed)}.metrics.jsonl")
     recorded = (entry is not None and step == cfg.num_chunks and os.path.exists(copy)
-                and _read_jsonl(copy) == records)
+                and read_jsonl(copy) == records)
     return SeedStatus(step, cfg.num_chunks, recorded, seconds)
 
 
@@ -166,7 +167,7 @@ def estimate_seconds(cell: Cell, status: Mapping[int, SeedStatus], results: str
     for folder in folders if per_chunk is None else ():
         for seed in range(10):
             path = os.path.join(results, folder, f"{cell.name(seed)}.metrics.jsonl")
-            records = _read_jsonl(path)
+            records = read_jsonl(path)
             chunks = {r["chunk"] for r in records if r["kind"] == "train"}
             if chunks and len(chunks) == cell.config(0).num_chunks:
                 per_chunk = sum(r["seconds"] for r in records) / len(chunks)
@@ -267,7 +268,7 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
             cfg = cell.config(seed)
             run_dir = cell.run_dir(runs, seed)
             ev = {}
-            for r in _read_jsonl(os.path.join(run_dir, "metrics.jsonl")):
+            for r in read_jsonl(os.path.join(run_dir, "metrics.jsonl")):
                 if r["kind"] == "eval":
                     ev[f"@{round(r['frac'] * 100):d}%"] = {k: r[k] for k in r["metrics"]}
             with open(os.path.join(run_dir, "config.json")) as f:

@@ -47,7 +47,8 @@ def dumps(obj: Any, **kwargs: Any) -> str:
     return json.dumps(strict_json(obj), allow_nan=False, **kwargs)
 
 
-def _read_jsonl(path: str) -> list[dict]:
+def read_jsonl(path: str) -> list[dict]:
+    """The records of a JSONL file (none when it does not exist)."""
     if not os.path.exists(path):
         return []
     with open(path) as f:
@@ -118,7 +119,8 @@ def make_run_evaluate(trainer: Trainer):
     return make_evaluate(trainer.env, config.view, trainer.network, config.eval_split)
 
 
-def _normalized(config: TrainConfig) -> dict:
+def normalized_config(config: TrainConfig) -> dict:
+    """``config`` as the JSON values a checkpoint stores, for comparing with a stored one."""
     return json.loads(json.dumps(config.to_dict()))
 
 
@@ -217,7 +219,7 @@ def run_seeds(
     if len(set(seeds)) != num:
         raise ValueError(f"run_seeds: seeds {seeds} repeat")
     for c in configs[1:]:
-        differ = config_differences(_normalized(base), _normalized(
+        differ = config_differences(normalized_config(base), normalized_config(
             dataclasses.replace(c, seed=base.seed)))
         if differ:
             raise ValueError(f"run_seeds: seed {c.seed}'s config differs from seed {base.seed}'s "
@@ -262,9 +264,9 @@ def run_seeds(
                 # clearly. Through from_dict first, so a config saved before a field existed
                 # reads with that field's default (a run resumes across library versions that
                 # only add options).
-                stored = _normalized(TrainConfig.from_dict(
+                stored = normalized_config(TrainConfig.from_dict(
                     checkpoint.read_config(ckpt_dirs[i], step)["train"]))
-                differ = config_differences(stored, _normalized(configs[i]))
+                differ = config_differences(stored, normalized_config(configs[i]))
                 if differ:
                     raise ConfigMismatchError(
                         f"{out_dirs[i]} holds a run with another config ({'; '.join(differ[:3])}"
@@ -302,7 +304,7 @@ def run_seeds(
             print(f"note: {tags[i]}: resuming at chunk {first_chunk} with the other seeds "
                   f"(it had reached {step})", file=sys.stderr)
         states.append(state_i)
-        _write_jsonl(log_paths[i], [r for r in _read_jsonl(log_paths[i])
+        _write_jsonl(log_paths[i], [r for r in read_jsonl(log_paths[i])
                                     if r["chunk"] < first_chunk])
     for out_dir, saved in zip(out_dirs, saved_configs, strict=True):
         with open(os.path.join(out_dir, "config.json"), "w") as f:
@@ -315,7 +317,7 @@ def run_seeds(
     eval_chunks = {round(f * base.num_chunks) - 1: f for f in base.eval_fracs}
     results: list[dict[str, dict[str, float]]] = [{} for _ in range(num)]
     for i in range(num):
-        for r in _read_jsonl(log_paths[i]):
+        for r in read_jsonl(log_paths[i]):
             if r["kind"] == "eval":
                 results[i][frac_label(r["frac"])] = {k: r[k] for k in r["metrics"]}
 

@@ -467,12 +467,8 @@ def summary_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) ->
     """Markdown of a summary: the spec's caption, then one row per recorded routine (in the
     spec's order) with each headline metric at its evaluations (scaled and formatted as the
     metric says), the env steps, the wall time and the paper's numbers for these settings."""
-    paper = spec.paper
-    in_paper = [] if paper is None else [
-        m for m in spec.metrics if any(m.name in v for v in paper.values.values())]
     header = ["routine", *(f"{m.heading} {' / '.join(m.at)}" for m in spec.metrics),
-              "env steps", "wall time",
-              *(f"{paper.label}: {m.heading}" for m in in_paper if paper is not None)]
+              "env steps", "wall time", *paper_headings(spec)]
     lines = [spec.caption.format(**settings, device=summary["device"]), "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name in spec.routines:
@@ -483,13 +479,31 @@ def summary_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) ->
         cells += [" / ".join(m.format(entry.get(label, {}).get(m.name)) for label in m.at)
                   for m in spec.metrics]
         cells += [f"{entry['env_steps'] / 1e6:.2f}M", f"{entry['wall_seconds'] / 60:.1f} min"]
-        if paper is not None:
-            numbers = paper.values.get((settings[paper.by], name), {})
-            cells += [" / ".join(m.format(v, scaled=True) for v in numbers[m.name])
-                      if numbers.get(m.name) else "-" for m in in_paper]
+        cells += paper_cells(spec, settings, name)
         lines.append("| " + " | ".join(cells) + " |")
     lines += reference_rows(spec, summary, len(header) - 1 - len(spec.metrics))
     return "\n".join(lines) + "\n"
+
+
+def _paper_metrics(spec: TaskSpec) -> list:
+    """The headline metrics the paper gives a number for (each gets a column)."""
+    paper = spec.paper
+    return [] if paper is None else [
+        m for m in spec.metrics if any(m.name in v for v in paper.values.values())]
+
+
+def paper_headings(spec: TaskSpec) -> list[str]:
+    """The headings of a table's paper columns, ``"<label>: <metric heading>"``."""
+    return [f"{spec.paper.label}: {m.heading}" for m in _paper_metrics(spec)]
+
+
+def paper_cells(spec: TaskSpec, settings: Mapping[str, Any], routine: str) -> list[str]:
+    """The paper's numbers for ``routine`` in ``settings``, one cell per paper column."""
+    if spec.paper is None:
+        return []
+    numbers = spec.paper.values.get((settings[spec.paper.by], routine), {})
+    return [" / ".join(m.format(v, scaled=True) for v in numbers[m.name])
+            if numbers.get(m.name) else "-" for m in _paper_metrics(spec)]
 
 
 def reference_rows(spec: TaskSpec, summary: dict, blanks: int, seeds_column: bool = False

@@ -7,11 +7,14 @@ import glob
 import json
 import os
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")  # files only; no display on servers or CI
 import matplotlib.pyplot as plt  # noqa: E402
+
+from g2p_jax.stats import mean_ci  # noqa: E402
 
 # The library routines' colours; a task's other runs bring theirs (``colours``).
 COLOURS = {
@@ -42,16 +45,9 @@ def plot_learning_curves(results_dir: str, out_path: str, metrics: Sequence[str]
     colour per run (``colours`` by run name, then :data:`COLOURS`). ``ylims``: per metric,
     the y-axis limits or None (free, e.g. for rewards); default all free. ``labels``: per
     metric, its axis name (default the key). Returns ``out_path``."""
-    if not metrics:
-        raise ValueError("no metrics to plot")
-    ylims = tuple(ylims) if ylims is not None else (None,) * len(metrics)
-    labels = tuple(labels) if labels is not None else tuple(metrics)
-    if not len(ylims) == len(labels) == len(metrics):
-        raise ValueError("ylims and labels need one entry per metric")
-    colours = {**COLOURS, **(colours or {})}
+    ylims, labels, colours, fig, axes = _panels(metrics, ylims, labels, colours)
     files = sorted(glob.glob(os.path.join(results_dir, "*.metrics.jsonl")))
     budgets = []
-    fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 4), squeeze=False)
     for i, path in enumerate(files):
         routine = os.path.basename(path)[: -len(".metrics.jsonl")]
         records = load_records(path)
@@ -69,24 +65,8 @@ def plot_learning_curves(results_dir: str, out_path: str, metrics: Sequence[str]
             ex = [r["env_steps"] for r in evals if metric in r]
             ey = [r[metric] for r in evals if metric in r]
             ax.plot(ex, ey, "o-", color=colour, label=routine, linewidth=2)
-    # The expert may train for many times the pixel routines' budget; a log axis keeps both
-    # readable.
-    log_x = len(budgets) > 1 and max(budgets) > 3 * min(budgets)
-    for ax, label, ylim in zip(axes[0], labels, ylims, strict=True):
-        if log_x:
-            ax.set_xscale("log")
-        ax.set_xlabel("environment steps" + (" (log scale)" if log_x else ""))
-        ax.set_ylabel(f"{label} (val: markers, train episodes: faint)")
-        if ylim is not None:
-            ax.set_ylim(*ylim)
-        ax.grid(alpha=0.3)
-    axes[0][0].legend(loc="best", fontsize=8)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(out_path, dpi=110)
-    plt.close(fig)
-    return out_path
+    return _finish(fig, axes, budgets, [f"{label} (val: markers, train episodes: faint)"
+                                        for label in labels], ylims, title, out_path)
 
 
 def plot_seed_bands(results_dir: str, runs: Mapping[str, Sequence[str]], out_path: str,
@@ -100,14 +80,7 @@ def plot_seed_bands(results_dir: str, runs: Mapping[str, Sequence[str]], out_pat
     against environment steps, with the 95% t-interval as a band (none for one seed). Seeds
     are matched by evaluation point; a point that not every seed has reached is left out.
     Returns ``out_path``."""
-    from g2p_jax.stats import mean_ci
-
-    if not metrics:
-        raise ValueError("no metrics to plot")
-    ylims = tuple(ylims) if ylims is not None else (None,) * len(metrics)
-    labels = tuple(labels) if labels is not None else tuple(metrics)
-    colours = {**COLOURS, **(colours or {})}
-    fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 4), squeeze=False)
+    ylims, labels, colours, fig, axes = _panels(metrics, ylims, labels, colours)
     budgets = []
     for i, (routine, names) in enumerate(runs.items()):
         evals = []
@@ -129,12 +102,35 @@ def plot_seed_bands(results_dir: str, runs: Mapping[str, Sequence[str]], out_pat
             if len(evals) > 1:
                 ax.fill_between(steps, [m - h for m, h in stats], [m + h for m, h in stats],
                                 color=colour, alpha=0.2, linewidth=0)
+    return _finish(fig, axes, budgets, [f"val {label} (mean, 95% CI band)" for label in labels],
+                   ylims, title, out_path)
+
+
+def _panels(metrics: Sequence[str], ylims: Sequence[tuple[float, float] | None] | None,
+            labels: Sequence[str] | None, colours: Mapping[str, str] | None):
+    """The checked per-metric ``ylims`` and ``labels`` (defaults: free axes, the keys), the
+    colours over :data:`COLOURS`, and a figure with one panel per metric."""
+    if not metrics:
+        raise ValueError("no metrics to plot")
+    ylims = tuple(ylims) if ylims is not None else (None,) * len(metrics)
+    labels = tuple(labels) if labels is not None else tuple(metrics)
+    if not len(ylims) == len(labels) == len(metrics):
+        raise ValueError("ylims and labels need one entry per metric")
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 4), squeeze=False)
+    return ylims, labels, {**COLOURS, **(colours or {})}, fig, axes
+
+
+def _finish(fig: Any, axes: Any, budgets: Sequence[int], ylabels: Sequence[str],
+            ylims: Sequence[tuple[float, float] | None], title: str, out_path: str) -> str:
+    """Axes, legend and title of a curves figure, saved to ``out_path`` (returned)."""
+    # The expert may train for many times the pixel routines' budget; a log axis keeps both
+    # readable.
     log_x = len(budgets) > 1 and max(budgets) > 3 * min(budgets)
-    for ax, label, ylim in zip(axes[0], labels, ylims, strict=True):
+    for ax, ylabel, ylim in zip(axes[0], ylabels, ylims, strict=True):
         if log_x:
             ax.set_xscale("log")
         ax.set_xlabel("environment steps" + (" (log scale)" if log_x else ""))
-        ax.set_ylabel(f"val {label} (mean, 95% CI band)")
+        ax.set_ylabel(ylabel)
         if ylim is not None:
             ax.set_ylim(*ylim)
         ax.grid(alpha=0.3)

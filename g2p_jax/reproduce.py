@@ -27,12 +27,15 @@ from g2p_envs.core import wrap_for_training
 from g2p_jax import checkpoint
 from g2p_jax.errors import EXIT_TIME_LIMIT, RunError
 from g2p_jax.experiment import (
+    add_run_arguments,
     apply_run_arguments,
     check_plan,
     check_teacher,
     device_name,
     evaluate_references,
     load_summary,
+    paper_cells,
+    paper_headings,
     plot_options,
     prepare_run,
     read_summary,
@@ -46,7 +49,13 @@ from g2p_jax.experiment import (
     write_json_atomic,
 )
 from g2p_jax.routines import TrainConfig
-from g2p_jax.runner import config_differences, normalized_config, read_jsonl, run_seeds
+from g2p_jax.runner import (
+    config_differences,
+    normalized_config,
+    read_evals,
+    read_jsonl,
+    run_seeds,
+)
 from g2p_jax.stats import difference_ci, mean_ci
 from g2p_jax.tasks import TaskSpec
 
@@ -78,10 +87,11 @@ class Cell:
 
 
 def _run_args(settings: Mapping[str, Any], seed: int) -> argparse.Namespace:
-    """The experiment options of a reproduction run: the preset's, with this seed."""
-    return argparse.Namespace(preset=settings["preset"], steps=None, seed=seed, teacher=None,
-                              fresh=False, compute_dtype="float32", encode_chunks=None,
-                              num_envs=None, overrides=[], devices=1)
+    """The experiment options of a reproduction run: the scripts' defaults, with the
+    settings' preset and this seed."""
+    parser = argparse.ArgumentParser()
+    add_run_arguments(parser)
+    return parser.parse_args(["--seed", str(seed)], argparse.Namespace(preset=settings["preset"]))
 
 
 def make_plan(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int],
@@ -215,7 +225,7 @@ def seed_groups(status: Mapping[int, SeedStatus], together: bool = True) -> list
     ``together``."""
     pending = sorted((s.chunk, k) for k, s in status.items() if not s.finished)
     if not together:
-        return [[k] for _, k in sorted((c, k) for c, k in pending)]
+        return [[k] for _, k in pending]
     groups: list[list[int]] = []
     low = None
     for chunk, seed in pending:
@@ -267,10 +277,7 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
         if s.finished and not s.recorded:
             cfg = cell.config(seed)
             run_dir = cell.run_dir(runs, seed)
-            ev = {}
-            for r in read_jsonl(os.path.join(run_dir, "metrics.jsonl")):
-                if r["kind"] == "eval":
-                    ev[f"@{round(r['frac'] * 100):d}%"] = {k: r[k] for k in r["metrics"]}
+            ev = read_evals(os.path.join(run_dir, "metrics.jsonl"))
             with open(os.path.join(run_dir, "config.json")) as f:
                 teacher_path = json.load(f).get("teacher")
             record_run(cfg, ev, load_summary(results_dir, command), results_dir, run_dir,
@@ -289,10 +296,9 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
     it (the same command resumes).
 
     ``together``: train a routine's seeds at once (:func:`g2p_jax.runner.run_seeds`); default:
-    on accelerators, not on CPUs. Why: on 2 CPU cores three predator-prey cpu-1m expert seeds
-    together took 25 s per chunk against 4.8 s for one alone (about 1.7x the time of running
-    them one after another; not profiled: a likely cause is that under a seed vmap the
-    env's branches on per-seed values compute both sides)."""
+    on accelerators, not on CPUs, where one seed after another is faster (the records marked
+    ``seeds_together`` in ``results/predator_prey/cpu-1m/n3/sparse/expert.metrics.jsonl``
+    against the single-seed runs)."""
     if together is None:
         together = jax.default_backend() != "cpu"
     t0 = time.perf_counter()
@@ -315,8 +321,7 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
     total = sum(len(c.seeds) for c in cells)
     envs: dict[tuple[str, str], Any] = {}
     finished = sum(s.finished for status in statuses for s in status.values())
-    for cell in cells:
-        status = {k: seed_status(cell, k, results, runs) for k in cell.seeds}
+    for cell, status in zip(cells, statuses, strict=True):  # a cell's runs are its own
         pending = [k for k, s in status.items() if not s.finished]
         if pending:
             print(f"[{finished}/{total} runs done, {_duration(time.perf_counter() - t0)} "
@@ -407,12 +412,8 @@ def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> s
     """Markdown of one results folder's table routines over seeds: each headline metric's
     mean ± 95% t-interval at its evaluations, the seeds, env steps, mean wall time per seed,
     the devices and the paper's numbers; None when no routine has a finished run."""
-    paper = spec.paper
-    in_paper = [] if paper is None else [
-        m for m in spec.metrics if any(m.name in v for v in paper.values.values())]
     header = ["routine", "seeds", *(f"{m.heading} {' / '.join(m.at)}" for m in spec.metrics),
-              "env steps", "wall time per seed",
-              *(f"{paper.label}: {m.heading}" for m in in_paper if paper is not None)]
+              "env steps", "wall time per seed", *paper_headings(spec)]
     rows, devices = [], set()
     for name in spec.table_routines:
         entries = _seed_entries(summary, name, spec)
@@ -430,10 +431,7 @@ def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> s
         wall = sum(e["wall_seconds"] for e in entries.values()) / len(entries)
         cells += [" / ".join(f"{s / 1e6:.2f}M" for s in sorted(steps)), f"{wall / 60:.1f} min"]
         devices |= {e["device"] for e in entries.values()}
-        if paper is not None:
-            numbers = paper.values.get((settings[paper.by], name), {})
-            cells += [" / ".join(m.format(v, scaled=True) for v in numbers[m.name])
-                      if numbers.get(m.name) else "-" for m in in_paper]
+        cells += paper_cells(spec, settings, name)
         rows.append("| " + " | ".join(cells) + " |")
     if not rows:
         return None

@@ -55,6 +55,12 @@ def read_jsonl(path: str) -> list[dict]:
         return [json.loads(line) for line in f if line.strip()]
 
 
+def read_evals(path: str) -> dict[str, dict[str, float]]:
+    """``{"@10%": {metric: mean}, ...}``: the evaluations a run's metrics file records."""
+    return {frac_label(r["frac"]): {k: r[k] for k in r["metrics"]}
+            for r in read_jsonl(path) if r["kind"] == "eval"}
+
+
 def _write_jsonl(path: str, records: list[dict]) -> None:
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
@@ -315,11 +321,7 @@ def run_seeds(
     # evaluation batch S times the task's own (see make_evaluate's block_size).
     evaluate = jax.jit(make_run_evaluate(trainer))
     eval_chunks = {round(f * base.num_chunks) - 1: f for f in base.eval_fracs}
-    results: list[dict[str, dict[str, float]]] = [{} for _ in range(num)]
-    for i in range(num):
-        for r in read_jsonl(log_paths[i]):
-            if r["kind"] == "eval":
-                results[i][frac_label(r["frac"])] = {k: r[k] for k in r["metrics"]}
+    results = [read_evals(path) for path in log_paths]
 
     steps_per_chunk = base.updates_per_chunk * base.steps_per_update
     bar = tqdm(

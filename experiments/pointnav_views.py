@@ -22,16 +22,9 @@ import numpy as np  # noqa: E402
 from PIL import Image, ImageDraw  # noqa: E402
 
 from g2p_envs.pointnav import PRESETS, PointNav  # noqa: E402
+from g2p_envs.pointnav.views import grid_to_rgb  # noqa: E402
 
 ACTION_NAMES = ("STOP", "FORWARD", "LEFT", "RIGHT")
-
-
-def grid_to_rgb(grid: np.ndarray) -> np.ndarray:
-    """Egocentric map f32[G, G, 2] -> uint8[G, G, 3]: free white, obstacle grey, goal red."""
-    rgb = np.full(grid.shape[:2] + (3,), 255, np.uint8)
-    rgb[grid[..., 0] > 0.5] = (70, 70, 70)
-    rgb[grid[..., 1] > 0.5] = (220, 30, 30)
-    return rgb
 
 
 def rollout(env: PointNav, params, index: int):

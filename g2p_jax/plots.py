@@ -9,12 +9,9 @@ import os
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import matplotlib
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")  # files only; no display on servers or CI
-import matplotlib.pyplot as plt  # noqa: E402
-
-from g2p_jax.stats import mean_ci  # noqa: E402
+from g2p_jax.stats import mean_ci
 
 # The library routines' colours; a task's other runs bring theirs (``colours``).
 COLOURS = {
@@ -116,7 +113,10 @@ def _panels(metrics: Sequence[str], ylims: Sequence[tuple[float, float] | None] 
     labels = tuple(labels) if labels is not None else tuple(metrics)
     if not len(ylims) == len(labels) == len(metrics):
         raise ValueError("ylims and labels need one entry per metric")
-    fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 4), squeeze=False)
+    # A bare Figure (no pyplot): files only, on any backend, headless or in a notebook, without
+    # switching the user's backend.
+    fig = Figure(figsize=(5.5 * len(metrics), 4))
+    axes = fig.subplots(1, len(metrics), squeeze=False)
     return ylims, labels, {**COLOURS, **(colours or {})}, fig, axes
 
 
@@ -139,5 +139,4 @@ def _finish(fig: Any, axes: Any, budgets: Sequence[int], ylabels: Sequence[str],
         fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(out_path, dpi=110)
-    plt.close(fig)
     return out_path

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from g2p_envs.render import raycast
 
@@ -65,6 +66,16 @@ def grid_map(
     # A disc of one grid cell radius always contains at least one cell centre.
     near_goal = jnp.sum((pts - goal) ** 2, axis=-1) <= grid_cell**2 * (1 + 1e-4)
     return jnp.stack([occupied, near_goal], axis=-1).astype(jnp.float32)
+
+
+def grid_to_rgb(grid: np.ndarray) -> np.ndarray:
+    """A grid view's map f32[G, G, 2] (from :func:`grid_map`) as a picture uint8[G, G, 3]:
+    free white, obstacle grey, goal red. Host-side (numpy), for plots and animations."""
+    grid = np.asarray(grid)
+    rgb = np.full(grid.shape[:2] + (3,), 255, np.uint8)
+    rgb[grid[..., 0] > 0.5] = (70, 70, 70)
+    rgb[grid[..., 1] > 0.5] = (220, 30, 30)
+    return rgb
 
 
 def first_person(

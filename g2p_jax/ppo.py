@@ -19,7 +19,8 @@ class PPOConfig:
 
     Attributes:
         lr, eps: Adam learning rate and epsilon.
-        clip: PPO ratio clip (also clips the value loss, as habitat's use_clipped_value_loss).
+        clip: PPO ratio clip (also clips the value loss, as habitat's use_clipped_value_loss,
+            when ``clip_value``).
         num_epochs, num_minibatches: SGD passes over a rollout, and sequence minibatches per pass.
         value_coef, entropy_coef, max_grad_norm: loss weights and gradient clipping.
         gamma, gae_lambda: discount and GAE parameter.
@@ -32,6 +33,11 @@ class PPOConfig:
             ``max(floor, 1 - env_steps / anneal_steps)`` (cordial-sync:
             ``max(0.01, (5000 - episodes) / 5000)``; 0 anneal steps: the floor throughout);
             while it is above the floor the entropy bonus is off, as in cordial-sync.
+        reward_scale: the critic learns, and the advantages are computed from, the rewards
+            times this (e.g. 0.1 for a task paying 10 per event, so values and returns stay
+            near 1); episode returns are reported unscaled.
+        clip_value: clip the value loss as the ratio is clipped (habitat-lab); False: the plain
+            squared error, so the critic may move by more than ``clip`` per update.
     """
 
     lr: float = 2.5e-4
@@ -49,6 +55,8 @@ class PPOConfig:
     coordination_coef: float = 0.0
     coordination_floor: float = 0.01
     coordination_anneal_steps: int = 0
+    reward_scale: float = 1.0
+    clip_value: bool = True
 
     def coordination_weight(self, env_steps: jax.Array) -> jax.Array:
         """f32[]: the CORDIAL loss's weight after ``env_steps`` environment steps."""
@@ -122,10 +130,11 @@ def ppo_loss_fn(network: Policy, cfg: PPOConfig, clip: jax.Array,
         r = ratio.reshape(ratio.shape + (1,) * (adv.ndim - ratio.ndim))
         surrogate = jnp.minimum(r * adv, jnp.clip(r, 1.0 - clip, 1.0 + clip) * adv)
         policy_loss = -surrogate.mean()
-        value_clipped = tr.value + jnp.clip(value - tr.value, -clip, clip)
-        value_loss = 0.5 * jnp.maximum(
-            jnp.square(value - returns), jnp.square(value_clipped - returns)
-        ).mean()
+        value_loss = jnp.square(value - returns)
+        if cfg.clip_value:
+            value_clipped = tr.value + jnp.clip(value - tr.value, -clip, clip)
+            value_loss = jnp.maximum(value_loss, jnp.square(value_clipped - returns))
+        value_loss = 0.5 * value_loss.mean()
         entropy = pi.entropy().mean()
         entropy_coef = cfg.entropy_coef
         extra = {}
@@ -153,7 +162,7 @@ def ppo_batch(
     transitions: Transition, last_value: jax.Array, cfg: PPOConfig
 ) -> tuple[Transition, jax.Array, jax.Array]:
     adv, returns = gae(
-        transitions.reward, transitions.value, transitions.done, last_value,
+        transitions.reward * cfg.reward_scale, transitions.value, transitions.done, last_value,
         cfg.gamma, cfg.gae_lambda,
     )
     # The episode bookkeeping is not part of the loss; drop it so minibatching ignores it.

@@ -6,7 +6,8 @@ from toy_env import REWARD, Toy
 
 from g2p_envs.core import wrap_for_training
 from g2p_jax.networks import NetConfig
-from g2p_jax.ppo import PPOConfig, gae
+from g2p_jax.ppo import PPOConfig, gae, ppo_batch
+from g2p_jax.rollout import Transition
 from g2p_jax.routines import TrainConfig, Trainer
 
 
@@ -85,3 +86,51 @@ def test_a2c_learns_the_toy_task():
     assert successes[-1] > 0.8
     assert max(clip_fracs) == 0.0  # the ratio clip never binds
     assert int(state.update) == 40
+
+
+
+def test_reward_scale_scales_what_the_critic_learns_and_not_the_reported_returns():
+    rng = np.random.default_rng(1)
+    reward = rng.normal(size=(7, 4)).astype(np.float32)
+    done = rng.random((7, 4)) < 0.3
+    zeros = jnp.zeros((7, 4))
+    tr = Transition(obs={}, start=jnp.asarray(done), action=zeros, log_prob=zeros, value=zeros,
+                    reward=jnp.asarray(reward), done=jnp.asarray(done), target=zeros,
+                    ep_done=jnp.asarray(done), ep_metrics={})
+    _, adv, ret = ppo_batch(tr, jnp.zeros(4), PPOConfig(reward_scale=0.1, gamma=0.9))
+    want = gae_oracle(0.1 * reward, np.zeros((7, 4)), done, np.zeros(4), 0.9, 0.95)
+    np.testing.assert_allclose(adv, want, atol=1e-6)
+    np.testing.assert_allclose(ret, want, atol=1e-6)  # zero values: returns = advantages
+    # In a run: the same rollout under both scales reports the same episode returns.
+    env = wrap_for_training(Toy(), REWARD)
+    infos = []
+    for scale in (1.0, 0.1):
+        trainer = Trainer(_toy_config(ppo=PPOConfig(reward_scale=scale)), env)
+        state = trainer.init(jax.random.PRNGKey(0), env.default_params)
+        infos.append(trainer.collect("rl", state, env.default_params, None, 0, 10)[2])
+    assert float(infos[0]["return_sum"]) > 0
+    assert float(infos[0]["return_sum"]) == float(infos[1]["return_sum"])
+    assert float(infos[0]["reward_mean"]) == float(infos[1]["reward_mean"])
+
+
+def test_the_value_loss_is_clipped_only_with_clip_value():
+    env = wrap_for_training(Toy(), REWARD)
+    losses = {}
+    for clip_value in (True, False):
+        trainer = Trainer(_toy_config(ppo=PPOConfig(clip_value=clip_value)), env)
+        state = trainer.init(jax.random.PRNGKey(0), env.default_params)
+        _, (carry0, (tr, adv, ret)), _ = trainer.collect("rl", state, env.default_params, None,
+                                                         0, 10)
+        # Old values 3 below the current ones: a clipped critic's error is taken at old + 0.1.
+        shifted = tr._replace(value=tr.value - 3.0)
+        loss = trainer.loss_fn("rl", clip=0.1)
+        _, aux = loss(state.params, (carry0, (shifted, adv, ret)))
+        losses[clip_value] = float(aux["value_loss"])
+        # The loss re-reads the values the rollout stored (same params, same observations).
+        value = np.asarray(tr.value)
+        plain = 0.5 * np.mean((value - np.asarray(ret)) ** 2)
+        clipped = 0.5 * np.mean(np.maximum((value - np.asarray(ret)) ** 2,
+                                           (value - 2.9 - np.asarray(ret)) ** 2))
+        np.testing.assert_allclose(losses[clip_value], clipped if clip_value else plain,
+                                   rtol=1e-4)
+    assert losses[True] > losses[False]

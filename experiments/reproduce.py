@@ -39,6 +39,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--together", default="auto", choices=("auto", "yes", "no"),
                    help="train a routine's seeds at once (auto: on accelerators, not on CPUs, "
                    "where one after another is faster)")
+    p.add_argument("--devices", type=int, default=1,
+                   help="local devices (0: all) that split the seeds trained together, or each "
+                   "run's environment batch when seeds train one after another")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--dry-run", action="store_true", help="print and check the plan only")
     p.add_argument("--tables-only", action="store_true",
@@ -46,6 +49,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.seeds < 1:
         p.error("--seeds must be >= 1")
+    if args.devices < 0:
+        p.error("--devices must be >= 0")
     if args.time_limit is not None and args.time_limit <= 0:
         p.error("--time-limit must be positive")
     known = {r for name in (args.tasks or TASKS) for r in TASKS[name].reward_structures}
@@ -67,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         return reproduce(TASKS, args.scale, range(args.seeds), args.results, args.runs,
                          only=args.tasks, rewards=args.rewards, time_limit=args.time_limit,
                          progress=not args.no_progress, dry_run=args.dry_run, command=command,
-                         together={"auto": None, "yes": True, "no": False}[args.together])
+                         together={"auto": None, "yes": True, "no": False}[args.together],
+                         devices=args.devices)
     except RunError as err:
         raise SystemExit(f"error: {err}") from None
 

@@ -9,6 +9,9 @@ shard of environments lives and turns the batch means of the losses into cross-d
 reductions, so the gradients are averaged over all devices and the result is the one-device
 result up to float reduction order.
 
+Seeds trained together (:func:`g2p_jax.runner.run_seeds`) split the other way: the mesh
+splits the stacked seed axis (:func:`shard_seeds`), each device training whole runs.
+
 Several hosts: call ``jax.distributed.initialize()`` (see the README) before anything else;
 ``jax.devices()`` then lists every host's devices and :func:`make_mesh` spans them all.
 """
@@ -41,6 +44,22 @@ def check_divisible(num_envs: int, mesh: Mesh) -> None:
         raise ValueError(
             f"num_envs={num_envs} does not divide across {n} devices; use a multiple of {n}"
         )
+
+
+def check_seeds_divisible(num_seeds: int, mesh: Mesh) -> None:
+    """Clear error when seeds trained together do not split evenly over the mesh."""
+    n = mesh.shape[DATA]
+    if num_seeds % n:
+        raise ValueError(f"{num_seeds} seeds do not split over {n} devices; train a multiple "
+                         f"of {n} seeds together, or use fewer devices")
+
+
+def shard_seeds(tree: Any, mesh: Mesh) -> Any:
+    """Seed-stacked leaves (the seed axis first, e.g. :func:`g2p_jax.runner.run_seeds`'
+    train states) split along that axis over the mesh: each device holds
+    ``num_seeds / num_devices`` whole runs, and a ``jit(vmap(...))`` over them runs each
+    device's seeds where they are, with no communication between devices."""
+    return jax.device_put(tree, batch_sharded(mesh))
 
 
 def replicated(mesh: Mesh) -> NamedSharding:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 import time
@@ -22,6 +23,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import jax
+from jax.sharding import Mesh
 
 from g2p_envs.core import wrap_for_training
 from g2p_jax import checkpoint
@@ -34,6 +36,7 @@ from g2p_jax.experiment import (
     device_name,
     evaluate_references,
     load_summary,
+    mesh_for,
     paper_cells,
     paper_headings,
     plot_options,
@@ -48,6 +51,7 @@ from g2p_jax.experiment import (
     time_left,
     write_json_atomic,
 )
+from g2p_jax.parallel import DATA, make_mesh
 from g2p_jax.routines import TrainConfig
 from g2p_jax.runner import (
     config_differences,
@@ -86,12 +90,23 @@ class Cell:
         return result_name(self.routine, seed, None)
 
 
-def _run_args(settings: Mapping[str, Any], seed: int) -> argparse.Namespace:
+def _run_args(settings: Mapping[str, Any], seed: int, devices: int = 1) -> argparse.Namespace:
     """The experiment options of a reproduction run: the scripts' defaults, with the
-    settings' preset and this seed."""
+    settings' preset, this seed and ``devices`` splitting its environment batch."""
     parser = argparse.ArgumentParser()
     add_run_arguments(parser)
-    return parser.parse_args(["--seed", str(seed)], argparse.Namespace(preset=settings["preset"]))
+    return parser.parse_args(["--seed", str(seed), "--devices", str(devices)],
+                             argparse.Namespace(preset=settings["preset"]))
+
+
+def group_mesh(group: Sequence[int], mesh: Mesh | None) -> Mesh | None:
+    """The mesh that seeds ``group``, trained together, split over: the largest number of
+    ``mesh``'s devices that divides the group (None: one device), so a group left uneven by a
+    resume still trains."""
+    if mesh is None or len(group) < 2:
+        return None
+    n = math.gcd(len(group), mesh.shape[DATA])
+    return make_mesh(n) if n > 1 else None
 
 
 def make_plan(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int],
@@ -239,10 +254,11 @@ def seed_groups(status: Mapping[int, SeedStatus], together: bool = True) -> list
 
 def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
              status: Mapping[int, SeedStatus], progress: bool, deadline: float | None,
-             command: str, together: bool = True) -> bool:
+             command: str, together: bool = True, mesh: Mesh | None = None) -> bool:
     """Trains the unfinished seeds of ``cell`` (seeds that can resume together at once, when
     ``together``) and records every finished seed not yet in its summary; False when the
-    deadline stopped it."""
+    deadline stopped it. ``mesh``: the devices that split the seeds trained together
+    (:func:`group_mesh`), or each run's environment batch when one seed trains at a time."""
     spec, settings = cell.spec, cell.settings
     results_dir = os.path.join(results, cell.path)
     runs_dir = os.path.join(runs, cell.path)
@@ -261,6 +277,7 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
         prepared = [prepare_run(spec, cell.routine, runs_dir, _run_args(settings, k), env,
                                 joint=configs[0].net.joint) for k in group]
         evals = run_seeds(configs, env, task.default_params, [p[0] for p in prepared],
+                          mesh=group_mesh(group, mesh) if together else mesh,
                           teachers=[p[1] for p in prepared],
                           run_infos=[{"teacher": p[2], **info} for p in prepared],
                           progress=progress, time_limit_s=time_left(deadline),
@@ -290,7 +307,7 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
 def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], results: str,
               runs: str, only: Sequence[str] | None = None, rewards: Sequence[str] | None = None,
               time_limit: float | None = None, progress: bool = True, dry_run: bool = False,
-              command: str = "", together: bool | None = None) -> int:
+              command: str = "", together: bool | None = None, devices: int = 1) -> int:
     """Plans, checks, runs and tabulates ``scale`` (see the module docstring); returns the exit
     status: 0 when every run has finished, :data:`EXIT_TIME_LIMIT` when ``time_limit`` stopped
     it (the same command resumes).
@@ -298,21 +315,27 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
     ``together``: train a routine's seeds at once (:func:`g2p_jax.runner.run_seeds`); default:
     on accelerators, not on CPUs, where one seed after another is faster (the records marked
     ``seeds_together`` in ``results/predator_prey/cpu-1m/n3/sparse/expert.metrics.jsonl``
-    against the single-seed runs)."""
+    against the single-seed runs). ``devices`` (0: all local ones): the seeds trained together
+    are split over them, or, one seed at a time, each run's environment batch."""
     if together is None:
         together = jax.default_backend() != "cpu"
+    try:
+        mesh = mesh_for(devices)
+    except ValueError as err:
+        raise RunError(f"--devices {devices}: {err}") from None
+    spread = "" if mesh is None else f" over {mesh.shape[DATA]} devices"
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + time_limit
     cells = make_plan(tasks, scale, seeds, only, rewards)
     statuses = [{k: seed_status(c, k, results, runs) for k in c.seeds} for c in cells]
     estimates = [estimate_seconds(c, s, results) for c, s in zip(cells, statuses, strict=True)]
     print(f"plan: scale {scale}, seeds {list(seeds)} "
-          f"({'together' if together else 'one after another'}), on {device_name()}",
+          f"({'together' if together else 'one after another'}{spread}), on {device_name()}",
           file=sys.stderr)
     for line in plan_lines(cells, statuses, estimates):
         print(line, file=sys.stderr)
     for cell in cells:  # sizes, devices and folders, before anything is built
-        args = _run_args(cell.settings, cell.seeds[0])
+        args = _run_args(cell.settings, cell.seeds[0], 1 if together else devices)
         configs = {cell.routine: cell.config(cell.seeds[0])}
         check_plan(cell.spec, args, configs, os.path.join(results, cell.path),
                    os.path.join(runs, cell.path))
@@ -345,7 +368,7 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
         task = envs[key]
         env = wrap_for_training(task, cell.spec.reward_structures[cell.settings["reward"]])
         if not run_cell(cell, results, runs, env, task, status, progress, deadline, command,
-                        together):
+                        together, mesh):
             return EXIT_TIME_LIMIT
         finished += len(pending)
     write_tables(tasks, results, os.path.join(results, "TABLES.md"))

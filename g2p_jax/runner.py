@@ -22,6 +22,7 @@ from g2p_envs.core import Env
 from g2p_jax import checkpoint
 from g2p_jax.errors import CheckpointError, ConfigMismatchError, NonFiniteError
 from g2p_jax.evaluate import make_evaluate, summarize
+from g2p_jax.parallel import DATA, check_seeds_divisible, replicated, shard_seeds
 from g2p_jax.rollout import Teacher
 from g2p_jax.routines import NONFINITE, TrainConfig, Trainer
 
@@ -210,8 +211,11 @@ def run_seeds(
     Resuming starts every run at the oldest chunk among their newest checkpoints (a crash
     between two runs' saves costs the runs ahead one chunk); runs further apart than the kept
     checkpoints are refused (:class:`CheckpointError`): resume them apart. A non-finite value
-    in any run stops all of them, keeping each one's last good checkpoint. ``mesh`` is for one
-    run only. Returns each run's evaluations, as :func:`run` does."""
+    in any run stops all of them, keeping each one's last good checkpoint. ``mesh``: with one
+    run, it splits the environment batch (as :func:`run`); with several, it splits the seeds,
+    each device training ``S / num_devices`` whole runs (S must divide; the numbers are each
+    seed's on one device, to float rounding). Returns each run's evaluations, as :func:`run`
+    does."""
     t_call = time.perf_counter()
     num = len(configs)
     teachers = list(teachers) if teachers is not None else [None] * num
@@ -233,9 +237,10 @@ def run_seeds(
     if len({t is None for t in teachers}) > 1:
         raise ValueError("run_seeds: either every run has a teacher or none has")
     stacked = num > 1
-    if stacked and mesh is not None:
-        raise ValueError("run_seeds: several seeds train together on one device; a mesh splits "
-                         "one run")
+    seed_mesh = mesh if stacked else None
+    if seed_mesh is not None:
+        check_seeds_divisible(num, seed_mesh)
+        mesh = None  # the trainer's own mesh splits environments; here the seeds are split
     label = name or base.routine
     tags = [label if not stacked else f"{label} seed {s}" for s in seeds]
     ckpt_dirs = [os.path.join(d, "checkpoints") for d in out_dirs]
@@ -316,6 +321,12 @@ def run_seeds(
         with open(os.path.join(out_dir, "config.json"), "w") as f:
             f.write(dumps(saved, indent=2))
     state = _stack(states) if stacked else states[0]
+    eval_env_params = env_params
+    if seed_mesh is not None:
+        state = shard_seeds(state, seed_mesh)
+        teacher_params = None if teacher_params is None else shard_seeds(teacher_params,
+                                                                          seed_mesh)
+        env_params = jax.device_put(env_params, replicated(seed_mesh))
 
     # Seeds are scored one after another: batching several seeds' episodes would make one
     # evaluation batch S times the task's own (see make_evaluate's block_size).
@@ -366,6 +377,8 @@ def run_seeds(
                                                        first_update))
         env_steps = (chunk + 1) * steps_per_chunk
         states_now = [_slice(state, i) for i in range(num)] if stacked else [state]
+        if seed_mesh is not None:  # each seed's run to the host: evaluated and saved as alone
+            states_now = jax.device_get(states_now)
         shown_all = []
         for i, (m, state_i) in enumerate(zip(per_seed, states_now, strict=True)):
             record = {
@@ -375,11 +388,13 @@ def run_seeds(
             }
             if stacked:
                 record["seeds_together"] = num
+                if seed_mesh is not None:
+                    record["seed_devices"] = seed_mesh.shape[DATA]
             records = [record]
             if chunk in eval_chunks:
                 t_eval = time.perf_counter()
                 key = jax.random.fold_in(jax.random.PRNGKey(configs[i].seed + 1), chunk)
-                ev = summarize(evaluate(state_i.params, env_params, key))
+                ev = summarize(evaluate(state_i.params, eval_env_params, key))
                 frac = eval_chunks[chunk]
                 records.append({"kind": "eval", "chunk": chunk, "frac": frac,
                                 "env_steps": env_steps, "split": base.eval_split,

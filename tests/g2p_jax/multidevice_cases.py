@@ -3,11 +3,13 @@ devices (``XLA_FLAGS=--xla_force_host_platform_device_count=4`` must be set befo
 so these cannot share the main test process). Not collected on their own (no ``test_`` prefix).
 """
 
+import dataclasses
 import functools
 import json
 
 import chex
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from toy_env import REWARD, Toy
@@ -16,11 +18,11 @@ from g2p_envs.core import wrap_for_training
 from g2p_jax import checkpoint
 from g2p_jax.distill import ILConfig
 from g2p_jax.networks import NetConfig
-from g2p_jax.parallel import make_mesh
+from g2p_jax.parallel import make_mesh, shard_seeds
 from g2p_jax.ppo import PPOConfig
 from g2p_jax.rollout import oracle_teacher
 from g2p_jax.routines import TrainConfig, Trainer
-from g2p_jax.runner import run
+from g2p_jax.runner import run, run_seeds
 
 # Partitioned reductions sum in another order than one device does.
 TOL = dict(rtol=2e-4, atol=2e-5)
@@ -141,3 +143,56 @@ def test_batch_that_does_not_divide_is_refused():
                 mesh=make_mesh(4))
     with pytest.raises(ValueError, match="asked for 5 devices"):
         make_mesh(5)
+
+
+def test_seeds_split_over_devices_train_whole_runs_with_each_seeds_numbers(tmp_path):
+    env = wrap_for_training(Toy(), REWARD)
+    params = env.default_params
+    cfgs = [dataclasses.replace(CASES["ppo"], seed=s) for s in range(4)]
+    # shard_seeds puts one whole seed (its params, optimiser and envs) on each device.
+    trainer = Trainer(cfgs[0], env)
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs),
+                           *[trainer.init(jax.random.PRNGKey(c.seed), params) for c in cfgs])
+    split = shard_seeds(stacked, make_mesh(4))
+    for leaf in (split.params["params"]["actor"]["kernel"], split.runner.carry):
+        assert len(leaf.sharding.device_set) == 4
+        assert [s.data.shape[0] for s in leaf.addressable_shards] == [1, 1, 1, 1]
+    one = [str(tmp_path / f"one{c.seed}") for c in cfgs]
+    four = [str(tmp_path / f"four{c.seed}") for c in cfgs]
+    want = run_seeds(cfgs, env, params, one, progress=False)
+    got = run_seeds(cfgs, env, params, four, progress=False, mesh=make_mesh(4))
+    for w, g, d1, d4 in zip(want, got, one, four, strict=True):
+        assert sorted(w) == sorted(g) == ["@100%"]
+        for k in w["@100%"]:
+            np.testing.assert_allclose(g["@100%"][k], w["@100%"][k], **TOL)
+        chex.assert_trees_all_close(checkpoint.load_policy(d4).params,
+                                    checkpoint.load_policy(d1).params, **TOL)
+        r1, r4 = _records(d1), _records(d4)
+        assert [r["chunk"] for r in r1] == [r["chunk"] for r in r4]
+        for a, b in zip(r1, r4, strict=True):
+            if a["kind"] == "train":
+                assert b["seed_devices"] == 4 and "seed_devices" not in a
+                np.testing.assert_allclose(b["value_loss"], a["value_loss"], **TOL)
+                np.testing.assert_allclose(b["policy_loss"], a["policy_loss"], **TOL)
+    with pytest.raises(ValueError, match="3 seeds do not split over 4 devices"):
+        run_seeds(cfgs[:3], env, params, one[:3], progress=False, mesh=make_mesh(4))
+
+
+def test_reproduce_splits_the_seeds_over_devices(tmp_path):
+    from toy_task import toy_spec
+
+    from g2p_jax.reproduce import group_mesh, reproduce
+
+    spec, _ = toy_spec(scales={"test": ({"preset": "test", "length": 8},)},
+                       groups={"main": ("grid_rl",), "paper": ("grid_rl", "student")})
+    results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
+    assert reproduce({"toy": spec}, "test", range(4), results, runs, progress=False,
+                     together=True, devices=4) == 0
+    out = tmp_path / "results/toy/test/len8/terminal"
+    for name in ("grid_rl.seed3", "student.seed1"):
+        with open(out / f"{name}.metrics.jsonl") as f:
+            train = [json.loads(line) for line in f if '"train"' in line]
+        assert train and all(r["seed_devices"] == 4 and r["seeds_together"] == 4 for r in train)
+    # Three seeds over four devices: none divides them but one; six seeds over four: two.
+    assert group_mesh([0, 1, 2], make_mesh(4)) is None
+    assert group_mesh(list(range(6)), make_mesh(4)).shape == {"data": 2}

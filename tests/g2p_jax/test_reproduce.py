@@ -12,7 +12,15 @@ from toy_task import toy_spec
 
 from g2p_jax import experiment
 from g2p_jax.errors import EXIT_TIME_LIMIT, RunError
-from g2p_jax.reproduce import SeedStatus, finding_line, make_plan, reproduce, seed_groups
+from g2p_jax.parallel import make_mesh
+from g2p_jax.reproduce import (
+    SeedStatus,
+    finding_line,
+    group_mesh,
+    make_plan,
+    reproduce,
+    seed_groups,
+)
 from g2p_jax.stats import difference_ci, mean_ci, t95
 from g2p_tasks import TASKS
 
@@ -113,6 +121,17 @@ def test_a_run_of_another_config_is_refused_before_any_compute(tmp_path):
                        r"plan's \(ppo.lr: 0.01 -> 0.00025"):
         reproduce({"toy": spec}, "test", (0, 1), results, runs, progress=False)
     assert not os.path.exists(os.path.join(runs, "toy/test/len8/terminal/grid_rl/seed0"))
+
+
+def test_more_devices_than_there_are_are_refused_before_any_compute(tmp_path):
+    spec = _spec({"test": SCALE["test"][:1]})
+    results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
+    with pytest.raises(RunError, match=r"--devices 2: asked for 2 devices; 1 are available"):
+        reproduce({"toy": spec}, "test", (0, 1), results, runs, progress=False, devices=2)
+    assert not os.path.exists(results) and not os.path.exists(runs)
+    # Seeds a resume left uneven split over the largest number of devices that divides them.
+    assert group_mesh([0, 1], None) is None and group_mesh([3], make_mesh(1)) is None
+    assert group_mesh([0, 1, 2], make_mesh(1)) is None
 
 
 def test_the_finding_line_reads_the_interval():

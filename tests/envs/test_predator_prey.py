@@ -3,6 +3,9 @@ scripted chaser, views."""
 
 import dataclasses
 import functools
+import os
+import subprocess
+import sys
 
 import chex
 import jax
@@ -251,3 +254,62 @@ def test_bad_configs_are_refused():
     with pytest.raises(ValueError, match="2 dt"):
         PredatorPreyConfig(contact_timeconst=0.1)
     assert PredatorPreyConfig(num_predators=6).prey_count == 2
+
+
+def test_vmapped_physics_steps_in_blocks_with_the_plain_numbers():
+    from g2p_envs.predator_prey.physics import Physics
+
+    physics = Physics(PRESETS["n3"])
+    physics.block_size = 16  # 40 worlds: three blocks, the last padded
+    n, lm = physics.num_agents, PRESETS["n3"].num_landmarks
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    pos = jax.random.uniform(keys[0], (40, n, 2), minval=-1, maxval=1)
+    vel = jax.random.normal(keys[1], (40, n, 2))
+    act = jax.random.randint(keys[2], (40, n), 0, 5)
+    landmarks = jnp.array([[0.3, -0.2], [-0.5, 0.4]])[:lm]
+    args = (pos, vel, landmarks, act)
+    axes = (0, 0, None, 0)
+    blocked = jax.vmap(physics.step, in_axes=axes)
+    got = jax.jit(blocked)(*args)
+    want = jax.jit(jax.vmap(physics.step_unblocked, in_axes=axes))(*args)
+    for g, w in zip(got, want, strict=True):
+        assert g.shape == w.shape == (40, n, 2)
+        np.testing.assert_array_equal(g, w)
+    # The batch really goes through a map over 3 blocks; up to block_size worlds it does not.
+    assert "length=3" in str(jax.make_jaxpr(blocked)(*args))
+    physics.block_size = 64
+    assert "length=3" not in str(jax.make_jaxpr(jax.vmap(physics.step, in_axes=axes))(*args))
+
+
+HANG = """
+import dataclasses, jax, jax.numpy as jnp
+from g2p_envs.predator_prey.config import PRESETS
+from g2p_envs.predator_prey.physics import Physics
+cfg = dataclasses.replace(PRESETS["n3"], num_predators=6)
+physics = Physics(cfg)
+B, n, L = 2048, physics.num_agents, cfg.num_landmarks
+def rollout(pos, vel, landmarks, actions):
+    def body(carry, action):
+        carry = jax.vmap(physics.step)(carry[0], carry[1], landmarks, action)
+        return carry, carry[0].sum()
+    return jax.lax.scan(body, (pos, vel), actions)
+key = jax.random.PRNGKey(0)
+pos = jax.random.uniform(key, (B, n, 2), minval=-1, maxval=1)
+landmarks = jax.random.uniform(key, (B, L, 2), minval=-0.9, maxval=0.9)
+actions = jax.random.randint(key, (25, B, n), 0, 5)
+out = jax.jit(rollout)(pos, jnp.zeros((B, n, 2)), landmarks, actions)
+jax.block_until_ready(out)
+print("stepped", B, "worlds")
+"""
+
+
+def test_2048_worlds_of_six_predators_step_through_a_rollout_on_the_cpu():
+    # Stepped as one vmapped batch, this deadlocks XLA's CPU runtime in most runs (every
+    # thread idle); in blocks it returns in seconds. A subprocess, so a hang fails the test.
+    try:
+        proc = subprocess.run([sys.executable, "-c", HANG], capture_output=True, text=True,
+                              timeout=600, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    except subprocess.TimeoutExpired:
+        pytest.fail("2048 vmapped MJX worlds did not finish 25 steps in 10 minutes")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "stepped 2048 worlds" in proc.stdout

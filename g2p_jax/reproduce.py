@@ -314,7 +314,8 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
 
     ``together``: train a routine's seeds at once (:func:`g2p_jax.runner.run_seeds`); default:
     on accelerators, not on CPUs, where one seed after another is faster (the records marked
-    ``seeds_together`` in ``results/predator_prey/cpu-1m/n3/sparse/expert.metrics.jsonl``
+    ``seeds_together`` in
+    ``results/predator_prey/before-reward-scale/cpu-1m/n3/sparse/expert.metrics.jsonl``
     against the single-seed runs). ``devices`` (0: all local ones): the seeds trained together
     are split over them, or, one seed at a time, each run's environment batch."""
     if together is None:

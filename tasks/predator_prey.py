@@ -29,7 +29,15 @@ class TrainPreset:
     conv_widths: tuple[int, ...] | None  # None: the paper's 32-64-64
     feature_size: int = 256
     mlp_layers: tuple[int, ...] = (128, 128)
-    lr: float = 3e-4
+    lr: float = 3e-4  # the pixel learners' RL
+    # The grid expert's: with the reward scale below, 1e-3 took the n = 3 sparse expert from
+    # 58.7 to 221.4 team reward in 3M steps (3e-4: 58.7).
+    expert_lr: float = 1e-3
+    # The critic and the advantages see the rewards times this: +10 per collision, shared by
+    # every predator, gives returns of tens, which a value loss clipped at 0.1 per update
+    # follows slowly; at 0.1 the n = 3 expert learns 11 times the team reward in the same 3M
+    # steps (results/predator_prey/README.md#why-the-grid-experts-learn-slowly).
+    reward_scale: float = 0.1
     il_lr: float = 1e-3
     num_minibatches: int = 4
     il_epochs: int = 4
@@ -95,7 +103,8 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
         rollout_len=preset.rollout_len,
         # MPE's short episodes: gamma 0.95 (the MPE papers' discount), habitat's other PPO
         # settings.
-        ppo=PPOConfig(lr=preset.lr, gamma=0.95, num_minibatches=preset.num_minibatches),
+        ppo=PPOConfig(lr=preset.expert_lr if routine == "expert" else preset.lr, gamma=0.95,
+                      num_minibatches=preset.num_minibatches, reward_scale=preset.reward_scale),
         il=ILConfig(lr=preset.il_lr, num_epochs=preset.il_epochs,
                     num_minibatches=preset.num_minibatches),
         eval_fracs=preset.eval_fracs, seed=seed,

@@ -106,7 +106,9 @@ def group_mesh(group: Sequence[int], mesh: Mesh | None) -> Mesh | None:
     if mesh is None or len(group) < 2:
         return None
     n = math.gcd(len(group), mesh.shape[DATA])
-    return make_mesh(n) if n > 1 else None
+    if n == 1:
+        return None
+    return mesh if n == mesh.shape[DATA] else make_mesh(n, devices=list(mesh.devices.flat))
 
 
 def make_plan(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int],

@@ -118,7 +118,7 @@ class Physics:
     # On XLA's CPU backend, one vmapped MJX step of more than a few hundred worlds inside a
     # scan (a rollout) deadlocks in most runs: every thread idle, no progress (n = 6, 2048
     # worlds, 25 steps; tests/envs/test_predator_prey.py runs it under a timeout). The same
-    # worlds stepped in blocks of 64, one block after another, return, and compile faster.
+    # worlds stepped in blocks of 64, one block after another, return.
     block_size: int = 64
 
     def step(self, pos: jax.Array, vel: jax.Array, landmarks: jax.Array,

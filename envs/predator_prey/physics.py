@@ -22,29 +22,14 @@ results/predator_prey/README.md.
 
 from __future__ import annotations
 
-import contextlib
-import io
-
 import jax
 import jax.numpy as jnp
 import mujoco
 
+from g2p_envs.mjx_util import import_mjx, vmap_in_blocks
 from g2p_envs.predator_prey.config import PredatorPreyConfig
 
-
-def _import_mjx():
-    """``mujoco.mjx``, without the "Failed to import warp" lines it prints for its optional
-    Warp backend (not used here) on every import where Warp is not installed."""
-    printed = io.StringIO()
-    with contextlib.redirect_stdout(printed):
-        from mujoco import mjx
-    for line in printed.getvalue().splitlines():
-        if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
-            print(line)
-    return mjx
-
-
-mjx = _import_mjx()
+mjx = import_mjx()
 
 
 def model_xml(cfg: PredatorPreyConfig) -> str:
@@ -112,13 +97,10 @@ class Physics:
         )
         self.num_agents = n
 
-        self._step = jax.custom_batching.custom_vmap(self.step_unblocked)
-        self._step.def_vmap(self._step_in_blocks)
+        self._step = vmap_in_blocks(self.step_unblocked, lambda: self.block_size)
 
-    # On XLA's CPU backend, one vmapped MJX step of more than a few hundred worlds inside a
-    # scan (a rollout) deadlocks in most runs: every thread idle, no progress (n = 6, 2048
-    # worlds, 25 steps; tests/envs/test_predator_prey.py runs it under a timeout). The same
-    # worlds stepped in blocks of 64, one block after another, return.
+    # Vmapped on a CPU, worlds step in blocks of this many (g2p_envs.mjx_util: larger MJX
+    # batches inside a rollout deadlocked XLA's CPU runtime).
     block_size: int = 64
 
     def step(self, pos: jax.Array, vel: jax.Array, landmarks: jax.Array,
@@ -126,27 +108,6 @@ class Physics:
         """One step of ``dt``: :meth:`step_unblocked`, whose shapes it takes and gives;
         vmapped on a CPU, it steps the batch in blocks of :attr:`block_size` worlds."""
         return self._step(pos, vel, landmarks, action)
-
-    def _step_in_blocks(self, axis_size: int, in_batched: list, *args: jax.Array):
-        """:meth:`step`'s vmap rule: the plain vmap on accelerators and for small batches;
-        on a CPU, ``lax.map`` over blocks of :attr:`block_size` vmapped steps (the batch
-        padded with copies of its first world to whole blocks)."""
-        args = [a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)
-                for a, b in zip(args, in_batched, strict=True)]
-        k = self.block_size
-        plain = jax.vmap(self.step_unblocked)
-        if jax.default_backend() != "cpu" or axis_size <= k:
-            return plain(*args), (True, True)
-        blocks = -(-axis_size // k)
-        pad = blocks * k - axis_size
-
-        def to_blocks(a: jax.Array) -> jax.Array:
-            a = jnp.concatenate([a, jnp.broadcast_to(a[:1], (pad,) + a.shape[1:])]) if pad else a
-            return a.reshape((blocks, k) + a.shape[1:])
-
-        out = jax.lax.map(lambda xs: plain(*xs), [to_blocks(a) for a in args])
-        out = tuple(o.reshape((blocks * k,) + o.shape[2:])[:axis_size] for o in out)
-        return out, (True, True)
 
     def step_unblocked(self, pos: jax.Array, vel: jax.Array, landmarks: jax.Array,
                        action: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -12,10 +12,12 @@ JAX alone and ``g2p_jax`` must not name a task. Adding a task is one env package
 from __future__ import annotations
 
 from g2p_jax.tasks import TaskSpec
+from g2p_tasks.football import SPEC as FOOTBALL
 from g2p_tasks.furnmove import SPEC as FURNMOVE
 from g2p_tasks.pointnav import SPEC as POINTNAV
 from g2p_tasks.predator_prey import SPEC as PREDATOR_PREY
 
-TASKS: dict[str, TaskSpec] = {spec.name: spec for spec in (POINTNAV, FURNMOVE, PREDATOR_PREY)}
+TASKS: dict[str, TaskSpec] = {
+    spec.name: spec for spec in (POINTNAV, FURNMOVE, FOOTBALL, PREDATOR_PREY)}
 
 __all__ = ["TASKS"]

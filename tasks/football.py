@@ -35,8 +35,9 @@ class TrainPreset:
 
 
 TRAIN_PRESETS = {
-    # Sized for 2 CPU cores: 48 x 36 frames and quarter-width convs.
-    "cpu": TrainPreset(steps=1_000_000, expert_steps=2_000_000, num_envs=64, rollout_len=64,
+    # Sized for 2 CPU cores: 48 x 36 frames and quarter-width convs for the pixel routines;
+    # the grid expert gets the paper's 8M steps (it trains at about 13k steps/s there).
+    "cpu": TrainPreset(steps=1_000_000, expert_steps=8_000_000, num_envs=64, rollout_len=64,
                        conv_widths=(8, 16, 16), feature_size=128, eval_fracs=(0.1, 0.5, 1.0)),
     # The paper's: 96 x 72 frames, the Nature CNN, 8M steps.
     "paper": TrainPreset(steps=8_000_000, expert_steps=8_000_000, num_envs=512, rollout_len=64,

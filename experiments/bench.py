@@ -129,10 +129,10 @@ def time_call(fn: Callable, args: tuple, repeats: int) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------
-def bench_env(task: Env, view: str, batch: int, steps: int, repeats: int,
+def bench_env(task: Env, view: str | None, batch: int, steps: int, repeats: int,
               structure: RewardStructure = REWARD) -> dict:
-    """Frames/s of ``batch`` auto-resetting envs doing step + ``view`` for ``steps`` steps with
-    uniformly random actions, all inside one jitted ``lax.scan``."""
+    """Frames/s of ``batch`` auto-resetting envs doing step + ``view`` (None: the step alone)
+    for ``steps`` steps with uniformly random actions, all inside one jitted ``lax.scan``."""
     env = wrap_for_training(task, structure)
     params = task.default_params
     step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
@@ -147,7 +147,7 @@ def bench_env(task: Env, view: str, batch: int, steps: int, repeats: int,
             k_act, k_step = jax.random.split(key)
             action = jax.random.randint(k_act, (batch, env.num_agents), 0, env.num_actions)
             state, ts = step(jax.random.split(k_step, batch), state, action, params)
-            obs = look(view, state, params)
+            obs = look(view, state, params) if view is not None else {}
             # Consume every observation leaf so that nothing is dead code.
             acc = acc + sum(jnp.sum(x.astype(jnp.float32)) for x in jax.tree.leaves(obs))
             return (state, acc + ts.reward.sum()), None
@@ -707,16 +707,20 @@ def main(argv: list[str] | None = None) -> dict:
             spec = TASKS[name]
             env = spec.build_env(spec.settings(preset, spec.default_reward, options))
             structure = spec.reward_structures[spec.default_reward]
-            for view, batch in itertools.product(env.view_names, args.batch_sizes):
-                row = {"task": name, "view": view, "batch": batch, "steps": args.env_steps,
-                       "preset": preset, **options}
+            # None: the step alone (dynamics, rules and rewards, no view rendered).
+            for view, batch in itertools.product((None, *env.view_names), args.batch_sizes):
+                row = {"task": name, "view": view or "none", "batch": batch,
+                       "steps": args.env_steps, "preset": preset, **options}
                 if view == "pixels":
-                    row["image_size"] = getattr(env.cfg, "image_size", None)
+                    cfg = env.cfg
+                    row["image_size"] = getattr(cfg, "image_size", None) or (
+                        f"{cfg.image_width}x{cfg.image_height}" if hasattr(cfg, "image_width")
+                        else None)
                 row.update(guarded(bench_env, env, view, batch, args.env_steps, args.repeats,
                                    structure))
                 report["env"].append(row)
-                print(f"env {name} {view:6s} batch {batch:6d}: {brief(row)}", file=sys.stderr,
-                      flush=True)
+                print(f"env {name} {row['view']:6s} batch {batch:6d}: {brief(row)}",
+                      file=sys.stderr, flush=True)
                 save()
 
     sections = {"env": env_section, "train": train_section, "mpe": mpe_section,

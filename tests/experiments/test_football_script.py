@@ -36,6 +36,7 @@ def _run_and_check(tmp_path, routines):
     assert os.path.getsize(os.path.join(out, "learning_curves.png")) > 10_000
 
 
+@pytest.mark.slow  # as predator-prey's: the routines are the toy spec's tests in CI
 def test_expert_then_its_student_run_and_are_summarised(tmp_path):
     _run_and_check(tmp_path, ["expert", "gridtopix_then_directpix"])
 

@@ -7,7 +7,8 @@ On XLA's CPU backend one vmapped MJX step of more than a few hundred worlds insi
 rollout) deadlocks in most runs: every thread idle, no progress (predator-prey at n = 6, 2048
 worlds, 25 steps; tests/envs/test_predator_prey.py runs it under a timeout). The same worlds
 stepped in blocks of 64, one block after another, return. :func:`vmap_in_blocks` gives a step
-function that vmaps that way on CPUs, and plainly elsewhere, with the same numbers.
+function that vmaps that way on CPUs, and plainly elsewhere, with the same per-world results
+(up to the rounding of reductions that XLA vectorises differently).
 """
 
 from __future__ import annotations

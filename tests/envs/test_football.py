@@ -283,12 +283,18 @@ def test_views():
     assert int((image[0] == SHADES["ball"]).sum()) > 0
 
 
-def test_the_scripted_attack_scores_and_its_actions_are_valid():
-    e = env(PRESETS["test"])
-    s, _ = e.reset(jax.random.PRNGKey(3), e.default_params)
-    a = jax.jit(e.oracle_action)(s, e.default_params)
-    assert a.shape == (3,) and a.dtype == jnp.int32
-    assert int(a[0]) == C.SPRINT  # the owner starts by sprinting
+def test_the_scripted_attack_scores_val_episode_0():
+    # The episode of results/football/views (the paper preset's val episode 0; the test
+    # preset's starts are the same draws): the owner sprints first, and the attack scores.
+    cfg = PRESETS["test"]
+    e = env(cfg)
+    s, _ = e.reset_eval(jnp.int32(0), e.default_params)
+    act = jax.jit(e.oracle_action)
+    a = act(s, e.default_params)
+    assert a.shape == (3,) and a.dtype == jnp.int32 and int(a[0]) == C.SPRINT
+    states, stamps = play(s, lambda t, s: act(s, e.default_params), cfg=cfg, steps=60)
+    ends(stamps, "goal")
+    assert len(stamps) == 31
 
 
 def test_bad_config():

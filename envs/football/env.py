@@ -173,7 +173,8 @@ class Football(Env):
         feet when he is one of ours), everyone facing +x, nothing sticky."""
         facing = jnp.tile(jnp.array([[1.0, 0.0]], jnp.float32), (NUM_OURS, 1))
         owner = jnp.asarray(owner, jnp.int32)
-        ball = jnp.where(owner >= 0, pos[jnp.maximum(owner, 0)] + jnp.array(
+        ours = (owner >= 0) & (owner < NUM_OURS)
+        ball = jnp.where(ours, pos[jnp.clip(owner, 0, NUM_OURS - 1)] + jnp.array(
             [self.cfg.ball_offset, 0.0]), pos[BALL])
         pos = pos.at[BALL].set(ball)
         i32 = lambda v: jnp.asarray(v, jnp.int32)  # noqa: E731

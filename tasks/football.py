@@ -82,8 +82,8 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
         routine=spec.routine, teacher=spec.teacher, total_steps=budget, view=spec.view,
         net=net_config(spec.view, preset), num_envs=preset.num_envs,
         rollout_len=preset.rollout_len,
-        # GRF's PPO settings (the gfootball baselines: gamma 0.993, 4 epochs, clip 0.27 for
-        # academy scenarios is theirs; 0.2 here, entropy 0.01).
+        # A long horizon for 400-step games: gamma 0.993 (gfootball's own PPO example scripts
+        # use 0.997 with clip 0.115 and entropy 0.00155); clip 0.2, entropy 0.01, 4 epochs.
         ppo=PPOConfig(lr=preset.lr, gamma=0.993, clip=0.2,
                       num_minibatches=preset.num_minibatches),
         # The paper's football distillation: DAgger with exponential decay.

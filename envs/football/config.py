@@ -73,7 +73,8 @@ class FootballConfig:
     walk_speed: float = 5.0
     sprint_speed: float = 8.0
     dribble_speed: float = 3.5
-    defender_speed: float = 6.5  # GRF's built-in AI at difficulty 0.6: between walk and sprint
+    # A choice standing for GRF's built-in AI at difficulty 0.6: between walk and sprint.
+    defender_speed: float = 6.5
     keeper_speed: float = 6.0
     # --- ball control ---
     control_radius: float = 1.0  # a free ball this close to a player becomes his

@@ -90,6 +90,14 @@ class TimeStep(struct.PyTreeNode):
         return jnp.logical_or(self.terminated, self.truncated)
 
 
+def eval_episode_key(seed: int, index: jax.Array, split: str = "val") -> jax.Array:
+    """The key that draws fixed evaluation episode ``index`` of ``split`` ("val" or "test")
+    for tasks whose episodes are seeded draws of ``reset``: ``fold_in(PRNGKey(seed + k),
+    index)`` with k = 0 for val, 1 for test."""
+    offset = {"val": 0, "test": 1}[split]
+    return jax.random.fold_in(jax.random.PRNGKey(seed + offset), index)
+
+
 class RewardStructure(struct.PyTreeNode):
     """Turns :class:`RewardParts` into a reward (the paper's eqs. 1-3).
 

@@ -114,6 +114,16 @@ class RoutineSpec:
         return self.needs_teacher and self.teacher == "policy"
 
 
+# The paper's four routines with the views their learners read, in table order: what a task's
+# ``routines`` start from (``{**PAPER_ROUTINES, "extra": RoutineSpec(...)}`` adds a baseline).
+PAPER_ROUTINES: dict[str, RoutineSpec] = {
+    "expert": RoutineSpec("expert", "grid"),
+    "gridtopix": RoutineSpec("gridtopix", "pixels"),
+    "gridtopix_then_directpix": RoutineSpec("gridtopix_then_directpix", "pixels"),
+    "directpix": RoutineSpec("directpix", "pixels"),
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class TaskOption:
     """A task's own command-line option (``--<name>``), e.g. predator-prey's number of

@@ -15,7 +15,7 @@ from g2p_jax.distill import ILConfig
 from g2p_jax.networks import NetConfig
 from g2p_jax.ppo import PPOConfig
 from g2p_jax.routines import TrainConfig
-from g2p_jax.tasks import Metric, PaperNumbers, RoutineSpec, TaskSpec
+from g2p_jax.tasks import PAPER_ROUTINES, Metric, PaperNumbers, TaskSpec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,12 +54,7 @@ WORLD_PRESETS: dict[str, FootballConfig] = {
     "test": PRESETS["test"],
 }
 
-ROUTINES = {
-    "expert": RoutineSpec("expert", "grid"),
-    "gridtopix": RoutineSpec("gridtopix", "pixels"),
-    "gridtopix_then_directpix": RoutineSpec("gridtopix_then_directpix", "pixels"),
-    "directpix": RoutineSpec("directpix", "pixels"),
-}
+ROUTINES = dict(PAPER_ROUTINES)
 
 
 def net_config(view: str, preset: TrainPreset) -> NetConfig:

@@ -13,7 +13,7 @@ from g2p_jax.distill import ILConfig
 from g2p_jax.networks import NetConfig
 from g2p_jax.ppo import PPOConfig
 from g2p_jax.routines import TrainConfig
-from g2p_jax.tasks import Metric, PaperNumbers, RoutineSpec, TaskSpec
+from g2p_jax.tasks import PAPER_ROUTINES, Metric, PaperNumbers, RoutineSpec, TaskSpec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,10 +82,7 @@ TRAIN_PRESETS["cpu-paper-world"] = dataclasses.replace(
 TRAIN_PRESETS["paper-64"] = dataclasses.replace(TRAIN_PRESETS["paper"], encode_chunks=1)
 
 ROUTINES = {
-    "expert": RoutineSpec("expert", "grid"),
-    "gridtopix": RoutineSpec("gridtopix", "pixels"),
-    "gridtopix_then_directpix": RoutineSpec("gridtopix_then_directpix", "pixels"),
-    "directpix": RoutineSpec("directpix", "pixels"),
+    **PAPER_ROUTINES,
     # The paper's extra baseline: GridToPix's distillation with the shortest-path follower
     # (the env's oracle_action) as the teacher instead of the grid expert.
     "shortest_path_il": RoutineSpec("gridtopix", "pixels", teacher="oracle", colour="tab:purple"),

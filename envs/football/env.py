@@ -62,7 +62,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from g2p_envs.core import Env, RewardParts, TimeStep
+from g2p_envs.core import Env, RewardParts, TimeStep, eval_episode_key
 from g2p_envs.football import config as C
 from g2p_envs.football.config import FootballConfig
 from g2p_envs.football.physics import BALL, DEFENDER, KEEPER, NUM_PLAYERS, FootballPhysics
@@ -82,6 +82,8 @@ ZONE_THRESHOLDS = tuple(0.99 - 0.8 * k / 9 for k in range(10))
 ZONE_REWARD = 0.1
 SHADES = {"ours": 120, "theirs": 200, "ball": 255, "self": 60}
 OBS_SIZE = 48
+# Each of our players' two team-mates, in index order: MATES[i] = the others of 0, 1, 2.
+MATES = jnp.array([[1, 2], [0, 2], [0, 1]], jnp.int32)
 
 
 class FootballState(struct.PyTreeNode):
@@ -208,9 +210,7 @@ class Football(Env):
     def reset_eval(self, index: jax.Array, params: FootballParams, split: str = "val"
                    ) -> tuple[FootballState, TimeStep]:
         """Fixed evaluation episode ``index``: its start jitter is seeded by the index."""
-        offset = {"val": 0, "test": 1}[split]
-        key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.eval_seed + offset), index)
-        return self.reset(key, params)
+        return self.reset(eval_episode_key(self.cfg.eval_seed, index, split), params)
 
     # ------------------------------------------------------------------ rules
     def sticky(self, state: FootballState, action: jax.Array) -> FootballState:
@@ -236,7 +236,7 @@ class Football(Env):
                         | (a == C.SHOT))
         ball = state.pos[BALL]
         # The receiver: the team-mate best in line with the passer's facing.
-        mates = jnp.array([[1, 2], [0, 2], [0, 1]], jnp.int32)[i]
+        mates = MATES[i]
         aim = state.pos[mates] + 0.5 * state.vel[mates] - ball  # [2, 2]
         j = jnp.argmax(_unit(aim) @ state.facing[i])
         to_mate = aim[j]
@@ -450,7 +450,7 @@ class Football(Env):
         pos = self.grf_units(state.pos)
         vel = state.vel / self.cfg.sprint_speed
         goal = jnp.array([1.0, 0.0], jnp.float32)
-        mates = jnp.array([[1, 2], [0, 2], [0, 1]], jnp.int32)
+        mates = MATES
         flight = state.flight / max(round(self.cfg.high_flight / self.cfg.dt), 1)
 
         def one(i):

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from g2p_envs.core import Env, RewardParts, TimeStep
+from g2p_envs.core import Env, RewardParts, TimeStep, eval_episode_key
 from g2p_envs.predator_prey.config import PredatorPreyConfig
 from g2p_envs.predator_prey.physics import DIRECTIONS, Physics
 from g2p_envs.render import raster
@@ -114,9 +114,7 @@ class PredatorPrey(Env):
     def reset_eval(self, index: jax.Array, params: PredatorPreyParams, split: str = "val"
                    ) -> tuple[PredatorPreyState, TimeStep]:
         """Fixed evaluation episode ``index`` (its initial layout is seeded by the index)."""
-        offset = {"val": 0, "test": 1}[split]
-        key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.eval_seed + offset), index)
-        return self.reset(key, params)
+        return self.reset(eval_episode_key(self.cfg.eval_seed, index, split), params)
 
     # ------------------------------------------------------------------ dynamics
     def prey_actions(self, key: jax.Array, state: PredatorPreyState) -> jax.Array:

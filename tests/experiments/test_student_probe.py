@@ -1,0 +1,110 @@
+"""experiments/student_probe.py: its masked grid views hide exactly what they name (checked
+against states in which that information is changed or absent), and bad input fails before any
+compute."""
+
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from g2p_envs.football import PRESETS, Football
+from g2p_envs.predator_prey import PRESETS as PP_PRESETS
+from g2p_envs.predator_prey import PredatorPrey
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "experiments"))
+import student_probe  # noqa: E402
+
+FOOTBALL = student_probe.probe_env(Football(PRESETS["test"]), student_probe.MASKS["football"])
+
+
+def _moving_state():
+    """A state where every body moves and every player has sticky state set."""
+    env = FOOTBALL
+    pos = jnp.array([(5.0, 0.0), (10.0, 8.0), (10.0, -8.0), (20.0, 1.0), (50.0, 0.0),
+                     (0.0, 0.0)], jnp.float32)
+    state = env.init_state(pos, owner=0)
+    vel = jnp.arange(12, dtype=jnp.float32).reshape(6, 2) / 4.0 + 0.5
+    return state.replace(vel=vel, direction=jnp.array([3, 5, 8], jnp.int32),
+                         sprint=jnp.array([True, False, True]),
+                         dribble=jnp.array([False, True, True]),
+                         facing=jnp.array([[0.6, 0.8], [0.0, -1.0], [-1.0, 0.0]], jnp.float32),
+                         flight=jnp.asarray(3, jnp.int32), cooldown=jnp.asarray(2, jnp.int32),
+                         kicker=jnp.asarray(1, jnp.int32), t=jnp.asarray(7, jnp.int32))
+
+
+def _vec(name, state):
+    return np.asarray(FOOTBALL.view(name, state, FOOTBALL.default_params)["vec"])
+
+
+def test_football_noveloc_is_the_grid_view_of_the_same_state_at_rest():
+    state = _moving_state()
+    at_rest = state.replace(vel=jnp.zeros_like(state.vel))
+    assert not np.array_equal(_vec("grid", state), _vec("grid", at_rest))
+    np.testing.assert_array_equal(_vec("grid-noveloc", state), _vec("grid", at_rest))
+
+
+def test_football_nosticky_and_frame_ignore_what_one_frame_cannot_show():
+    state = _moving_state()
+    other = state.replace(direction=jnp.array([0, 1, 2], jnp.int32),
+                          sprint=~state.sprint, dribble=~state.dribble,
+                          facing=-state.facing)
+    assert not np.array_equal(_vec("grid", state), _vec("grid", other))
+    np.testing.assert_array_equal(_vec("grid-nosticky", state), _vec("grid-nosticky", other))
+    # What one frame shows: positions and the owner. Velocities, sticky state, the flight,
+    # cooldown and clock change nothing; positions still do.
+    blind = other.replace(vel=-state.vel, flight=jnp.asarray(0, jnp.int32),
+                          cooldown=jnp.asarray(0, jnp.int32), t=jnp.asarray(300, jnp.int32))
+    np.testing.assert_array_equal(_vec("grid-frame", state), _vec("grid-frame", blind))
+    moved = state.replace(pos=state.pos.at[3].add(1.0))
+    assert not np.array_equal(_vec("grid-frame", state), _vec("grid-frame", moved))
+
+
+def test_predator_prey_noveloc_zeroes_own_and_prey_velocities():
+    env = student_probe.probe_env(PredatorPrey(PP_PRESETS["test"]),
+                                  student_probe.MASKS["predator_prey"])
+    vec = np.asarray(env.view("grid", _pp_state(env), env.default_params)["vec"])
+    masked = np.asarray(env.view("grid-noveloc", _pp_state(env), env.default_params)["vec"])
+    p = env.num_prey
+    want = vec.copy()
+    want[..., :2] = 0.0
+    want[..., -2 * p:] = 0.0
+    np.testing.assert_array_equal(masked, want)
+    assert np.abs(vec[..., :2]).sum() > 0 and np.abs(vec[..., -2 * p:]).sum() > 0
+
+
+def _pp_state(env):
+    state, _ = env.reset(jax.random.PRNGKey(0), env.default_params)
+    action = jnp.full((env.num_agents,), 1, jnp.int32)
+    for k in range(3):
+        state, _ = env.step(jax.random.PRNGKey(k + 1), state, action, env.default_params)
+    return state
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["football", "x", "--out", "o", "--students", "grid-nothing"], "unknown student"),
+    (["football", "x", "--out", "o", "--students", "pixels-48x36x2-8,16"], "expected pixels"),
+    (["football", "x", "--out", "o", "--option", "n=6"], "not an option of football"),
+    (["predator_prey", "x", "--out", "o", "--option", "n"], "expected NAME=VALUE"),
+    (["football", "x", "--out", "o", "--reward", "sparse"], "not a reward structure"),
+    (["football", "x", "--out", "o", "--preset", "huge"], "not a preset"),
+])
+def test_bad_arguments_are_refused(argv, message, capsys):
+    with pytest.raises(SystemExit):
+        student_probe.parse_args(argv)
+    assert message in capsys.readouterr().err
+
+
+def test_students_parse_to_views_and_pixel_fields():
+    args = student_probe.parse_args(["football", "x", "--out", "o", "--students", "grid-frame",
+                                     "pixels-96x72-8,16,16", "pixels-64-4,8,8"])
+    assert args.parsed == [("grid-frame", None, None),
+                           ("pixels-96x72-8,16,16", {"image_width": 96, "image_height": 72},
+                            (8, 16, 16)),
+                           ("pixels-64-4,8,8", {"image_width": 64, "image_height": 64},
+                            (4, 8, 8))]
+    default = student_probe.parse_args(["predator_prey", "x", "--out", "o", "--option", "n=6"])
+    assert default.options == {"n": 6}
+    assert default.students[:2] == ["grid", "grid-noveloc"]

@@ -311,7 +311,9 @@ def main(argv: list[str] | None = None) -> dict:
         if pixels is None:
             students.append(Student(name, name, {}, spec.net_config("grid", preset)))
         else:
-            net = dataclasses.replace(spec.net_config("pixels", preset), conv_widths=widths)
+            # Feed-forward, whatever the preset's pixel core: the probe fits single states.
+            net = dataclasses.replace(spec.net_config("pixels", preset), conv_widths=widths,
+                                      core="none")
             students.append(Student(name, "pixels", pixels, net))
     for student in students:  # a frame too small for its CNN fails here, before any compute
         if student.view == "pixels":

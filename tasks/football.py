@@ -28,6 +28,9 @@ class TrainPreset:
     rollout_len: int
     conv_widths: tuple[int, ...] | None  # None: the Nature CNN's 32-64-64
     feature_size: int = 512
+    # The pixel models' core: "none" (the paper's feed-forward CNN) or "gru" of hidden_size.
+    pixel_core: str = "none"
+    hidden_size: int = 128
     lr: float = 2.5e-4
     num_minibatches: int = 4
     il_epochs: int = 4
@@ -36,16 +39,21 @@ class TrainPreset:
 
 TRAIN_PRESETS = {
     # Sized for 2 CPU cores: 48 x 36 frames and quarter-width convs for the pixel routines;
-    # the grid expert gets the paper's 8M steps (it trains at about 13k steps/s there).
+    # the grid expert gets the paper's 8M steps (it trains at about 13k steps/s there). The
+    # pixel models carry a GRU: one of our frames shows no velocities and no sticky-action
+    # state, and a feed-forward student fitted offline to the expert gets no closer to it
+    # than the grid vector without them does (results/football/diagnosis/).
     "cpu": TrainPreset(steps=1_000_000, expert_steps=8_000_000, num_envs=64, rollout_len=64,
-                       conv_widths=(8, 16, 16), feature_size=128, eval_fracs=(0.1, 0.5, 1.0)),
+                       conv_widths=(8, 16, 16), feature_size=128, eval_fracs=(0.1, 0.5, 1.0),
+                       pixel_core="gru", hidden_size=128),
     # The paper's: 96 x 72 frames, the Nature CNN, 8M steps.
     "paper": TrainPreset(steps=8_000_000, expert_steps=8_000_000, num_envs=512, rollout_len=64,
                          conv_widths=None),
     # Seconds-long runs for smoke tests.
     "test": TrainPreset(steps=20 * 8 * 16, expert_steps=20 * 8 * 16, num_envs=8,
                         rollout_len=16, conv_widths=(4, 8, 8), feature_size=16,
-                        num_minibatches=2, il_epochs=1, eval_fracs=(0.1, 1.0)),
+                        num_minibatches=2, il_epochs=1, eval_fracs=(0.1, 1.0),
+                        pixel_core="gru", hidden_size=16),
 }
 WORLD_PRESETS: dict[str, FootballConfig] = {
     "cpu": dataclasses.replace(PRESETS["paper"], image_width=48, image_height=36,
@@ -58,14 +66,15 @@ ROUTINES = dict(PAPER_ROUTINES)
 
 
 def net_config(view: str, preset: TrainPreset) -> NetConfig:
-    """The paper's feed-forward models, shared by the three players: three linear layers of
-    64 on the grid vector; the Nature CNN (8/4, 4/2, 3/1 convs, linear 512) on the frame."""
+    """The paper's models, shared by the three players: three linear layers of 64 on the grid
+    vector; the Nature CNN (8/4, 4/2, 3/1 convs, linear 512) on the frame, feed-forward as the
+    paper's or with the preset's GRU after it (``preset.pixel_core``)."""
     if view == "grid":
         return NetConfig(encoder="mlp", num_actions=NUM_ACTIONS, vector_keys=("vec",),
                          mlp_layers=(64, 64, 64), core="none")
     return NetConfig(encoder="nature_cnn", num_actions=NUM_ACTIONS, image_key="image",
                      conv_widths=preset.conv_widths, feature_size=preset.feature_size,
-                     core="none")
+                     core=preset.pixel_core, hidden_size=preset.hidden_size)
 
 
 def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int) -> TrainConfig:

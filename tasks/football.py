@@ -1,7 +1,8 @@
 """Football "3 vs 1 with keeper", declared: the world of :mod:`g2p_envs.football` at each preset's
 image size, the paper's learners (parameter-shared PPO over our three players; an MLP of three
-64-wide layers on the grid vector, the Nature CNN on the grayscale frame; GridToPix's DAgger with
-exponential decay), the four routines, and the game score."""
+64-wide layers on the grid vector, the Nature CNN on the grayscale frame, with a GRU after it
+in the ``cpu`` preset; GridToPix's DAgger with exponential decay), the four routines, and the
+game score."""
 
 from __future__ import annotations
 

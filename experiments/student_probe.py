@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -302,9 +303,15 @@ def main(argv: list[str] | None = None) -> dict:
     structure = spec.reward_structures[args.reward]
     masks = MASKS[args.task]
 
-    def make(pixels: dict[str, int] | None):
-        cfg = world if not pixels else dataclasses.replace(world, **pixels)
+    @functools.cache
+    def build(pixels: tuple[tuple[str, int], ...]):
+        cfg = dataclasses.replace(world, **dict(pixels)) if pixels else world
         return probe_env(spec.make_env(cfg, args.options), masks)
+
+    def make(pixels: dict[str, int] | None):
+        # One env per frame size: the size check before collecting and the student's fit
+        # share it (building one costs seconds for the MJX tasks).
+        return build(tuple(sorted((pixels or {}).items())))
 
     students = []
     for name, pixels, widths in args.parsed:

@@ -32,6 +32,11 @@ class TrainPreset:
     grid_conv_widths: tuple[int, ...]  # the grid CNN's four convs
     pixel_conv_widths: tuple[int, ...] | None  # None: the Nature-k4 CNN's 32-64-64
     rollout_len: int = 50  # cordial-sync's
+    # "a2c": cordial-sync's A3C as synchronous A2C (one pass, GAE lambda 1, raw advantages);
+    # "ppo": clipped PPO (4 epochs of 4 minibatches, GAE lambda 0.95, normalised advantages),
+    # which learns the task within a CPU budget where A2C did not
+    # (results/furnmove/README.md#a2c-and-ppo).
+    learner: str = "a2c"
     lr: float = 1e-4  # cordial-sync's Adam lr
     il_lr: float = 1e-4
     il_epochs: int = 1
@@ -41,6 +46,10 @@ class TrainPreset:
     coordination_anneal_steps: int = 5000 * 250
     eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
 
+    def __post_init__(self) -> None:
+        if self.learner not in ("a2c", "ppo"):
+            raise ValueError(f"unknown learner {self.learner!r}; choose 'a2c' or 'ppo'")
+
 
 TRAIN_PRESETS = {
     # The paper's sizes: LSTM 512, grid CNN 32-64-128-256; 500k episodes of the visual agents
@@ -48,13 +57,15 @@ TRAIN_PRESETS = {
     "paper": TrainPreset(steps=125_000_000, expert_steps=125_000_000, num_envs=256,
                          hidden_size=512, feature_size=512, grid_conv_widths=(32, 64, 128, 256),
                          pixel_conv_widths=None),
-    # Sized for 2 CPU cores: narrower nets, a higher lr, three evaluations; the grid expert
-    # trains at about 4k joint steps/s there, the pixel routines are bound by rendering
-    # (about 8k states/s at 32x32). Imitation takes 4 epochs of 4 minibatches per rollout.
-    "cpu": TrainPreset(steps=1_000_000, expert_steps=4_000_000, num_envs=32, hidden_size=128,
+    # Sized for 2 CPU cores: narrower nets, PPO, three evaluations; the pixel routines are
+    # bound by rendering (about 8k states/s at 32x32). Imitation takes 4 epochs of 4
+    # minibatches per rollout. CORDIAL's weight anneals over 100k steps: cordial-sync's 5000
+    # episodes are about 1% of its budget, and while the weight is high the policy sits at
+    # CORDIAL's own optimum and learns nothing from the rewards.
+    "cpu": TrainPreset(steps=1_000_000, expert_steps=3_000_000, num_envs=32, hidden_size=128,
                        feature_size=128, grid_conv_widths=(16, 32, 32, 64),
-                       pixel_conv_widths=(16, 32, 32), lr=5e-4, il_lr=1e-3, il_epochs=4,
-                       il_minibatches=4, coordination_anneal_steps=1_000_000,
+                       pixel_conv_widths=(16, 32, 32), learner="ppo", lr=3e-4, il_lr=1e-3,
+                       il_epochs=4, il_minibatches=4, coordination_anneal_steps=100_000,
                        eval_fracs=(0.1, 0.5, 1.0)),
     # Seconds-long runs for smoke tests.
     "test": TrainPreset(steps=2 * 4 * 10 * 20, expert_steps=2 * 4 * 10 * 20, num_envs=4,
@@ -99,16 +110,23 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
     spec = ROUTINES[routine]
     expert = spec.routine == "expert"
     k = 1 if routine == "marginal_expert" else NUM_ACTIONS
+    coordination = dict(coordination_coef=1.0,
+                        coordination_anneal_steps=preset.coordination_anneal_steps)
+    if preset.learner == "ppo":
+        ppo = PPOConfig(lr=preset.lr, gamma=0.99, gae_lambda=0.95, clip=0.2, num_epochs=4,
+                        num_minibatches=4, entropy_coef=0.01, max_grad_norm=1.0,
+                        linear_decay=False, **coordination)
+    else:
+        # cordial-sync's A3C as synchronous A2C: one pass, GAE lambda 1, entropy 0.01, raw
+        # advantages, and the CORDIAL loss; plain Adam (cordial-sync uses its amsgrad variant).
+        ppo = PPOConfig.a2c(lr=preset.lr, gamma=0.99, gae_lambda=1.0, entropy_coef=0.01,
+                            normalize_advantage=False, max_grad_norm=1.0, **coordination)
     return TrainConfig(
         routine=spec.routine, teacher=spec.teacher,
         total_steps=steps or (preset.expert_steps if expert else preset.steps),
         view=spec.view, net=net_config(spec.view, preset, k),
         num_envs=preset.num_envs, rollout_len=preset.rollout_len,
-        # cordial-sync's A3C as synchronous A2C: one pass, GAE lambda 1, entropy 0.01, raw
-        # advantages, and the CORDIAL loss; plain Adam (cordial-sync uses its amsgrad variant).
-        ppo=PPOConfig.a2c(lr=preset.lr, gamma=0.99, gae_lambda=1.0, entropy_coef=0.01,
-                          normalize_advantage=False, max_grad_norm=1.0, coordination_coef=1.0,
-                          coordination_anneal_steps=preset.coordination_anneal_steps),
+        ppo=ppo,
         il=ILConfig(decay="linear", lr=preset.il_lr, num_epochs=preset.il_epochs,
                     num_minibatches=preset.il_minibatches),
         eval_fracs=preset.eval_fracs, seed=seed,

@@ -112,3 +112,23 @@ def test_an_image_too_small_for_the_encoder_is_named():
     with pytest.raises(ValueError, match="a 20x20 'rgb' image is too small for encoder "
                                          "'nature_cnn_k4': conv 3 of 3"):
         check_image_size(net, (20, 20, 3))
+
+
+def test_the_presets_learners():
+    """``paper`` keeps cordial-sync's A2C; ``cpu`` trains with clipped PPO; both carry CORDIAL
+    with the preset's anneal; an unknown learner is refused when the preset is made."""
+    import dataclasses
+
+    from g2p_tasks.furnmove import TRAIN_PRESETS, TrainPreset, train_config
+
+    a2c = train_config("expert", TRAIN_PRESETS["paper"], None, 0).ppo
+    assert (a2c.num_epochs, a2c.num_minibatches, a2c.gae_lambda, a2c.lr) == (1, 1, 1.0, 1e-4)
+    assert not a2c.normalize_advantage and a2c.clip > 1e6
+    ppo = train_config("directpix", TRAIN_PRESETS["cpu"], None, 0).ppo
+    assert (ppo.num_epochs, ppo.num_minibatches, ppo.gae_lambda, ppo.clip) == (4, 4, 0.95, 0.2)
+    assert ppo.normalize_advantage
+    for cfg, preset in ((a2c, TRAIN_PRESETS["paper"]), (ppo, TRAIN_PRESETS["cpu"])):
+        assert cfg.coordination_coef == 1.0
+        assert cfg.coordination_anneal_steps == preset.coordination_anneal_steps
+    with pytest.raises(ValueError, match="unknown learner 'sgd'"):
+        dataclasses.replace(TRAIN_PRESETS["cpu"], learner="sgd")

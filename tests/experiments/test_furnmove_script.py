@@ -119,7 +119,7 @@ def test_the_presets_learners():
     with the preset's anneal; an unknown learner is refused when the preset is made."""
     import dataclasses
 
-    from g2p_tasks.furnmove import TRAIN_PRESETS, TrainPreset, train_config
+    from g2p_tasks.furnmove import TRAIN_PRESETS, train_config
 
     a2c = train_config("expert", TRAIN_PRESETS["paper"], None, 0).ppo
     assert (a2c.num_epochs, a2c.num_minibatches, a2c.gae_lambda, a2c.lr) == (1, 1, 1.0, 1e-4)

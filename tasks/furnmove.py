@@ -110,17 +110,17 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
     spec = ROUTINES[routine]
     expert = spec.routine == "expert"
     k = 1 if routine == "marginal_expert" else NUM_ACTIONS
-    coordination = dict(coordination_coef=1.0,
-                        coordination_anneal_steps=preset.coordination_anneal_steps)
+    # Both learners: cordial-sync's gamma, entropy and CORDIAL loss.
+    common = dict(lr=preset.lr, gamma=0.99, entropy_coef=0.01, max_grad_norm=1.0,
+                  coordination_coef=1.0,
+                  coordination_anneal_steps=preset.coordination_anneal_steps)
     if preset.learner == "ppo":
-        ppo = PPOConfig(lr=preset.lr, gamma=0.99, gae_lambda=0.95, clip=0.2, num_epochs=4,
-                        num_minibatches=4, entropy_coef=0.01, max_grad_norm=1.0,
-                        linear_decay=False, **coordination)
+        ppo = PPOConfig(gae_lambda=0.95, clip=0.2, num_epochs=4, num_minibatches=4,
+                        linear_decay=False, **common)
     else:
-        # cordial-sync's A3C as synchronous A2C: one pass, GAE lambda 1, entropy 0.01, raw
-        # advantages, and the CORDIAL loss; plain Adam (cordial-sync uses its amsgrad variant).
-        ppo = PPOConfig.a2c(lr=preset.lr, gamma=0.99, gae_lambda=1.0, entropy_coef=0.01,
-                            normalize_advantage=False, max_grad_norm=1.0, **coordination)
+        # cordial-sync's A3C as synchronous A2C: one pass, GAE lambda 1, raw advantages;
+        # plain Adam (cordial-sync uses its amsgrad variant).
+        ppo = PPOConfig.a2c(gae_lambda=1.0, normalize_advantage=False, **common)
     return TrainConfig(
         routine=spec.routine, teacher=spec.teacher,
         total_steps=steps or (preset.expert_steps if expert else preset.steps),

@@ -3,6 +3,7 @@ its GridToPix student) trains and lands in summary.json with every headline metr
 (a preset, a reward structure, a teacher of another task, view or world, an image the encoder
 cannot take) fails with one clear line before any training."""
 
+import dataclasses
 import json
 import os
 import sys
@@ -117,8 +118,6 @@ def test_an_image_too_small_for_the_encoder_is_named():
 def test_the_presets_learners():
     """``paper`` keeps cordial-sync's A2C; ``cpu`` trains with clipped PPO; both carry CORDIAL
     with the preset's anneal; an unknown learner is refused when the preset is made."""
-    import dataclasses
-
     from g2p_tasks.furnmove import TRAIN_PRESETS, train_config
 
     a2c = train_config("expert", TRAIN_PRESETS["paper"], None, 0).ppo

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from g2p_envs.core import AutoReset, Env, EpisodeStats
-from g2p_jax.networks import Policy, initial_carry
+from g2p_jax.networks import Policy, initial_carry, joint_actions
 from g2p_jax.rollout import Rows, env_view, rows_of
 
 # The per-episode scores of a policy's distribution on an env with coordination types.
@@ -99,6 +99,23 @@ def random_actor(env: Env) -> Any:
     def act(key, state, env_params):
         n = jax.tree.leaves(state)[0].shape[0]
         return jax.random.randint(key, (n, env.num_agents), 0, env.num_actions)
+
+    return act
+
+
+def random_valid_actor(env: Env) -> Any:
+    """Uniform random over the joint actions that are coordinated in each state
+    (:meth:`~g2p_envs.core.Env.coordination` >= 0: valid pairs of individual actions and valid
+    joint actions), as an actor of :func:`make_evaluate_actor`: what a policy that has learnt
+    coordination, and nothing about the goal, does."""
+    if not env.has_coordination:
+        raise ValueError(f"{type(env.unwrapped).__name__} declares no coordination types")
+
+    def act(key, state, env_params):
+        types = jax.vmap(env.coordination, in_axes=(0, None))(state, env_params)  # [B, J]
+        logits = jnp.where(types >= 0, 0.0, -jnp.inf)
+        index = jax.random.categorical(key, logits, axis=-1)
+        return joint_actions(index, env.num_agents, env.num_actions)
 
     return act
 

@@ -28,7 +28,13 @@ from jax.sharding import Mesh
 from g2p_envs.core import Env, wrap_for_training
 from g2p_jax.checkpoint import aside_path, latest_step, load_policy
 from g2p_jax.errors import EXIT_TIME_LIMIT, RunError
-from g2p_jax.evaluate import make_evaluate_actor, oracle_actor, random_actor, summarize
+from g2p_jax.evaluate import (
+    make_evaluate_actor,
+    oracle_actor,
+    random_actor,
+    random_valid_actor,
+    summarize,
+)
 from g2p_jax.networks import COMPUTE_DTYPES
 from g2p_jax.parallel import make_mesh
 from g2p_jax.rollout import Teacher, oracle_teacher, policy_teacher
@@ -434,13 +440,15 @@ def evaluate_references(spec: TaskSpec, env: Env, env_params: Any) -> dict[str, 
     (:attr:`TaskSpec.references`) scored on the fixed episodes of its evaluation split, on
     ``env`` as trained (its reward structure), with key 0. A results folder's summary keeps
     them once scored (they depend on its settings alone); delete its ``references`` entry to
-    score them again."""
+    score them again. Metrics of a policy's distribution (FurnMove's invalid mass) are None:
+    these actors have none."""
     out = {}
     for kind, label in spec.references.items():
-        actor = oracle_actor(env) if kind == "oracle" else random_actor(env)
+        actor = {"oracle": oracle_actor, "random": random_actor,
+                 "random_valid": random_valid_actor}[kind](env)
         evaluate = jax.jit(make_evaluate_actor(env, actor, spec.eval_split))
         ev = summarize(evaluate(env_params, jax.random.PRNGKey(0)))
-        out[kind] = {"label": label, **{m.name: ev[m.key] for m in spec.metrics}}
+        out[kind] = {"label": label, **{m.name: ev.get(m.key) for m in spec.metrics}}
     return out
 
 

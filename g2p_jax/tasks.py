@@ -31,7 +31,9 @@ from g2p_jax.runner import make_run_evaluate
 # The evaluations recorded as a run's headline numbers in summary.json (and shown in tables).
 HEADLINE_FRACS = ("@10%", "@100%")
 # The kinds of reference policy a task's tables can show (TaskSpec.references).
-REFERENCE_KINDS = ("random", "oracle")
+# "random": uniform per-agent actions; "random_valid": uniform over the coordinated joint
+# actions (tasks with coordination types); "oracle": the env's privileged oracle_action.
+REFERENCE_KINDS = ("random", "random_valid", "oracle")
 # Names of the shared command-line options and settings a task option must not take.
 RESERVED = ("routine", "reward", "preset", "steps", "seed", "teacher", "results", "runs",
             "fresh", "no_progress", "devices", "time_limit", "compute_dtype", "encode_chunks",
@@ -190,8 +192,9 @@ class TaskSpec:
             ``{"preset": "cpu", "n": 6}``. Reproduced are the routines of the group
             ``"paper"`` (default: every routine) under every reward structure.
         references: policies without learning scored on the same episodes as reference rows
-            of the tables, by kind (``"random"``: uniform actions; ``"oracle"``: the env's
-            ``oracle_action``) with their row labels, e.g. ``{"oracle": "scripted chaser"}``.
+            of the tables, by kind (``"random"``: uniform actions; ``"random_valid"``: uniform
+            over the coordinated joint actions; ``"oracle"``: the env's ``oracle_action``)
+            with their row labels, e.g. ``{"oracle": "scripted chaser"}``.
     """
 
     name: str

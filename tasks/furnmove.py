@@ -185,5 +185,9 @@ SPEC = TaskSpec(
     teacher_routine="expert",
     paper=PAPER,
     eval_split="val",
+    # Uniform over the valid joint actions is what a pair that has learnt coordination and
+    # nothing about the goal does; the lookahead is the env's privileged planner.
+    references={"random": "random policy", "random_valid": "random valid joint action",
+                "oracle": "privileged lookahead"},
     scales={"cpu": ({"preset": "cpu"},), "paper": ({"preset": "paper"},)},
 )

@@ -1,14 +1,16 @@
-"""make_evaluate in blocks of episodes scores every episode once, in order, as one batch would."""
+"""make_evaluate in blocks of episodes scores every episode once, in order, as one batch would;
+the reference actors (uniform, uniform over the coordinated joint actions) act as stated."""
 
 import dataclasses
 
 import jax
 import numpy as np
 import pytest
+from coordination_env import REWARD, Coordination
 
 from g2p_envs.core import wrap_for_training
 from g2p_envs.predator_prey import PRESETS, REWARD_STRUCTURES, PredatorPrey
-from g2p_jax.evaluate import make_evaluate
+from g2p_jax.evaluate import make_evaluate, make_evaluate_actor, random_actor, random_valid_actor
 from g2p_jax.networks import ActorCritic, NetConfig, init_params
 
 
@@ -46,3 +48,31 @@ def test_predator_prey_evaluates_in_blocks_by_default_and_bad_sizes_are_refused(
     assert env.unwrapped.eval_block_size == 64
     with pytest.raises(ValueError, match="block_size"):
         make_evaluate(env, "grid", net, block_size=-2)
+
+
+def test_random_valid_actor_draws_only_coordinated_joint_actions_uniformly():
+    # The coordination env's valid pairs for shift c are (x, (x + c) % K): K of the K * K.
+    task = Coordination(num_actions=4, length=4)
+    params = task.default_params
+    state, _ = jax.vmap(task.reset, in_axes=(0, None))(
+        jax.random.split(jax.random.PRNGKey(0), 4000), params)
+    actions = np.asarray(jax.jit(random_valid_actor(task))(jax.random.PRNGKey(1), state, params))
+    assert actions.shape == (4000, 2)
+    np.testing.assert_array_equal(actions[:, 1], (actions[:, 0] + np.asarray(state.shift)) % 4)
+    counts = np.bincount(actions[:, 0], minlength=4)
+    assert counts.min() > 4000 / 4 * 0.85, counts  # uniform over the K valid pairs
+    # Scored on the fixed episodes: every step of every episode valid; uniform per-agent
+    # actions hit a valid pair a quarter of the time.
+    env = wrap_for_training(task, REWARD)
+    valid = jax.jit(make_evaluate_actor(env, random_valid_actor(env), "val"))(
+        params, jax.random.PRNGKey(2))
+    assert float(valid["success"].min()) == 1.0
+    plain = jax.jit(make_evaluate_actor(env, random_actor(env), "val"))(
+        params, jax.random.PRNGKey(2))
+    assert 0.15 < float(plain["success"].mean()) < 0.35
+
+
+def test_random_valid_actor_needs_coordination_types():
+    env, _, _ = _setup(4)
+    with pytest.raises(ValueError, match="declares no coordination types"):
+        random_valid_actor(env)

@@ -1,0 +1,52 @@
+"""experiments/furnmove_fixed_policies.py on the test world: exact outcomes for the policy that
+never acts, and the coordinated policies above the uniform one."""
+
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "experiments"))
+import furnmove_fixed_policies  # noqa: E402
+
+from g2p_envs.furnmove import PRESETS, REWARD_STRUCTURES  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def scored(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fixed")
+    rows = furnmove_fixed_policies.main(["--preset", "test", "--out", str(out),
+                                         "--policies", "uniform", "valid", "object", "pass"])
+    return rows, out
+
+
+def test_pass_never_succeeds_and_pays_the_step_penalty_every_step(scored):
+    rows, _ = scored
+    steps = PRESETS["test"].max_steps
+    p = rows["pass"]
+    assert p["success"] == 0.0 and p["md_spl"] == 0.0
+    assert p["length"] == pytest.approx(steps)
+    for structure in REWARD_STRUCTURES:  # nothing fails, nothing moves: no other term
+        np.testing.assert_allclose(p[f"return:{structure}"], -0.01 * steps, rtol=1e-5)
+
+
+def test_coordinated_policies_never_pay_the_coordination_penalty(scored):
+    rows, _ = scored
+    # Without failed actions in the structure, a policy that only draws coordinated joint
+    # actions pays the step penalty alone, so its return is at least -0.01 per step; the
+    # uniform policy draws uncoordinated pairs (-0.1 each) most of the time.
+    for name in ("valid", "object"):
+        r = rows[name]
+        assert r["return:terminal_no_failed_action"] >= -0.01 * r["length"] - 1e-4, name
+        assert r["success"] >= rows["uniform"]["success"], name
+    assert rows["uniform"]["return:terminal"] < rows["valid"]["return:terminal"]
+
+
+def test_writes_the_table_and_json(scored):
+    rows, out = scored
+    data = json.loads((out / "test.json").read_text())
+    assert set(data["policies"]) == set(rows) and data["split"] == "val"
+    text = (out / "test.md").read_text()
+    assert all(f"| {name} |" in text for name in rows)

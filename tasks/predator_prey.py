@@ -41,6 +41,11 @@ class TrainPreset:
     il_lr: float = 1e-3
     num_minibatches: int = 4
     il_epochs: int = 4
+    # Imitation's minibatches per epoch (None: num_minibatches, as PPO's).
+    il_minibatches: int | None = None
+    # The pixel models' core: "none" (the paper's feed-forward CNN) or "gru" of hidden_size.
+    pixel_core: str = "none"
+    hidden_size: int = 128
     eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
 
 
@@ -84,7 +89,9 @@ def net_config(view: str, preset: TrainPreset) -> NetConfig:
                          mlp_layers=preset.mlp_layers, core="none")
     return NetConfig(encoder="nature_cnn_k4", num_actions=5, image_key="rgb",
                      conv_widths=preset.conv_widths, feature_size=preset.feature_size,
-                     core="none")
+                     core=preset.pixel_core,
+                     # (a feed-forward model's config keeps NetConfig's unused default)
+                     **({} if preset.pixel_core == "none" else {"hidden_size": preset.hidden_size}))
 
 
 def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int) -> TrainConfig:
@@ -101,7 +108,7 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
         ppo=PPOConfig(lr=preset.expert_lr if routine == "expert" else preset.lr, gamma=0.95,
                       num_minibatches=preset.num_minibatches, reward_scale=preset.reward_scale),
         il=ILConfig(lr=preset.il_lr, num_epochs=preset.il_epochs,
-                    num_minibatches=preset.num_minibatches),
+                    num_minibatches=preset.il_minibatches or preset.num_minibatches),
         eval_fracs=preset.eval_fracs, seed=seed,
     )
 

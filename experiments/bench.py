@@ -1,12 +1,14 @@
 """Throughput benchmark: PointNav env frames/s per view and batch size, and end-to-end training
 frames/s of the grid expert (PPO), DirectPix (PPO on pixels) and GridToPix (DAgger), with
 compile time and memory, on whatever device JAX sees; the other registered tasks' env frames/s
-per view (``--sections tasks``).
+per view (``--sections tasks``) and the profile of their routines' training updates
+(``--sections task-profile``).
 
     python experiments/bench.py                       # the paper world, GPU-sized batches
     python experiments/bench.py --quick               # a small CPU-sized version
     python experiments/bench.py --sections env --batch-sizes 1024 4096
     python experiments/bench.py --sections cost       # FLOPs per env step, nothing run
+    python experiments/bench.py --sections task-profile --tasks furnmove --task-preset cpu
 
 Writes ``results/bench/<device>.json`` and ``results/bench/<device>.md`` (the markdown is
 :mod:`bench_report`'s rendering of the JSON). Every time is the median of ``--repeats`` calls
@@ -41,10 +43,11 @@ from bench_report import brief, markdown  # beside this script
 from g2p_envs.core import Env, RewardStructure, wrap_for_training
 from g2p_envs.pointnav import PointNav
 from g2p_jax.experiment import device_name
-from g2p_jax.networks import CONV_IMPLS, init_params, make_policy
+from g2p_jax.networks import CONV_IMPLS, NetConfig, init_params, make_policy
 from g2p_jax.parallel import make_mesh
 from g2p_jax.rollout import oracle_teacher, policy_teacher
 from g2p_jax.routines import NEEDS_TEACHER, TrainConfig, Trainer, TrainState
+from g2p_jax.tasks import TaskSpec
 from g2p_tasks import TASKS
 from g2p_tasks.pointnav import TrainPreset
 
@@ -223,18 +226,44 @@ def train_setup(task: PointNav, routine: str, preset: TrainPreset, num_envs: int
     steps_per_update = cfg.num_envs * cfg.rollout_len
     cfg = dataclasses.replace(cfg, total_steps=steps_per_update * updates * cfg.num_chunks,
                               shuffle_groups=devices)
+    teacher_net = dataclasses.replace(POINTNAV.net_config("grid", preset), conv_impl=conv_impl)
+    return (cfg, *make_trainer(cfg, env, params, teacher_net, devices))
+
+
+def make_trainer(cfg: TrainConfig, env: Env, params: Any, teacher_net: NetConfig,
+                 devices: int = 1) -> tuple[Trainer, TrainState, Any, Any]:
+    """``(trainer, state, env_params, teacher_params)`` of ``cfg`` on ``env``: the env's oracle
+    for a routine that imitates it, else for one that imitates a policy a randomly initialised
+    grid network of ``teacher_net`` (its cost, not its skill, is what is measured)."""
     teacher, teacher_params = None, None
     if cfg.routine in NEEDS_TEACHER and cfg.teacher == "oracle":
-        teacher = oracle_teacher(env)
+        teacher = oracle_teacher(env, joint=cfg.net.joint)
     elif cfg.routine in NEEDS_TEACHER:
-        net = make_policy(dataclasses.replace(POINTNAV.net_config("grid", preset),
-                                              conv_impl=conv_impl))
+        net = make_policy(teacher_net)
         teacher_params = init_params(net, jax.random.key(1), env.observation_spec("grid", params))
         teacher = policy_teacher(env, "grid", net, teacher_params)
     trainer = Trainer(cfg, env, teacher, mesh=make_mesh(devices) if devices > 1 else None)
     state = trainer.init(jax.random.key(0), params)
-    params, teacher_params = trainer.replicate(params), trainer.replicate(teacher_params)
-    return cfg, trainer, state, params, teacher_params
+    return trainer, state, trainer.replicate(params), trainer.replicate(teacher_params)
+
+
+def bench_task_profile(spec: TaskSpec, settings: dict, routine: str, updates: int,
+                       repeats: int, num_envs: int | None = None) -> dict:
+    """:func:`profile_update` of the first phase of ``spec``'s routine ``routine`` with the
+    learner preset of ``settings["preset"]`` (``num_envs`` environments, default the preset's),
+    on the task built from ``settings``: where a training update's time goes for that task."""
+    task = spec.build_env(settings)
+    env = wrap_for_training(task, spec.reward_structures[settings["reward"]])
+    cfg = spec.config(settings["preset"], routine, None, 0)
+    if num_envs:
+        cfg = dataclasses.replace(cfg, num_envs=num_envs)
+    cfg = dataclasses.replace(
+        cfg, total_steps=cfg.num_envs * cfg.rollout_len * updates * cfg.num_chunks)
+    teacher_net = spec.config(settings["preset"], spec.teacher_routine, None, 0).net
+    trainer, state, env_params, teacher_params = make_trainer(cfg, env, task.default_params,
+                                                              teacher_net)
+    return {"view": cfg.view, "compute_dtype": cfg.net.compute_dtype,
+            **profile_update(trainer, state, env_params, teacher_params, repeats)}
 
 
 def bench_train(task: PointNav, routine: str, preset: TrainPreset, num_envs: int,
@@ -521,7 +550,9 @@ def task_plans(tasks: list[str], presets: list[str], assignments: list[str]
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sections", nargs="+", default=["env", "train", "mpe"],
-                   choices=["env", "train", "mpe", "profile", "cost", "tasks"])
+                   choices=["env", "train", "mpe", "profile", "cost", "tasks", "task-profile"],
+                   help="task-profile: the profile section for the --tasks (their table "
+                   "routines among --routines, each with its --task-preset learner preset)")
     p.add_argument("--tasks", nargs="+", default=["furnmove"],
                    choices=sorted(set(TASKS) - {"pointnav"}),
                    help="tasks section: the registered tasks whose env is timed per view "
@@ -723,8 +754,27 @@ def main(argv: list[str] | None = None) -> dict:
                       file=sys.stderr, flush=True)
                 save()
 
+    def task_profile_section():
+        for name, (preset, options) in args.task_plans.items():
+            spec = TASKS[name]
+            settings = spec.settings(preset, spec.default_reward, options)
+            for routine in [r for r in spec.table_routines if r in args.routines]:
+                row = {"routine": f"{name} {routine}", "task": name, "task_routine": routine,
+                       "preset": preset, **options,
+                       **guarded(bench_task_profile, spec, settings, routine, args.updates,
+                                 args.repeats, args.train_envs)}
+                row.setdefault("compute_dtype", "float32")
+                report["profile"].append(row)
+                shown = row.get("error") or (
+                    f"{row['frames_per_s']:,.0f} frames/s, update {row['update_s']:.3f}s; "
+                    f"alone: collect {row['collect_s']:.3f}s, learn {row['learn_s']:.3f}s")
+                print(f"profile {name} {preset} {routine}: {shown}", file=sys.stderr,
+                      flush=True)
+                save()
+
     sections = {"env": env_section, "train": train_section, "mpe": mpe_section,
-                "profile": profile_section, "cost": cost_section, "tasks": tasks_section}
+                "profile": profile_section, "cost": cost_section, "tasks": tasks_section,
+                "task-profile": task_profile_section}
     for section in args.sections:  # in the order given
         sections[section]()
     save()

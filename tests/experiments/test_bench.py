@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 from toy_env import REWARD, Toy, ToyParams
+from toy_task import toy_spec
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "experiments"))
 import bench  # noqa: E402
@@ -300,3 +301,15 @@ def test_the_tasks_section_takes_a_preset_and_options_per_task():
             (["cpu", "football=paper"], [], "are not among --tasks")):
         with pytest.raises(SystemExit, match=re.escape(message)):
             bench.task_plans(["furnmove", "predator_prey"], presets, options)
+
+
+@pytest.mark.slow  # a benchmark section's own checks; the default run smokes the others
+def test_task_profile_profiles_a_registered_routine_with_its_own_config():
+    # The toy spec's student: pixels, 8-step rollouts and a policy teacher (the spec's teacher
+    # routine's network, randomly initialised); --train-envs replaces the envs per update.
+    spec, _ = toy_spec()
+    row = bench.bench_task_profile(spec, spec.settings("test", "terminal"), "student",
+                                   updates=2, repeats=1, num_envs=4)
+    assert (row["view"], row["num_envs"], row["rollout_len"]) == ("pixels", 4, 8)
+    assert row["frames_per_s"] == pytest.approx(4 * 8 / row["update_s"])
+    assert row["collect_s"] > 0 and row["learn_s"] > 0 and row["grads_per_update"] >= 1

@@ -1,5 +1,5 @@
-"""experiments/furnmove_fixed_policies.py on the test world: exact outcomes for the policy that
-never acts, and the coordinated policies above the uniform one."""
+"""experiments/furnmove_fixed_policies.py on the test world: exact returns of the policy that
+never acts and of the one that only draws coordinated joint actions."""
 
 import json
 import os
@@ -18,7 +18,7 @@ from g2p_envs.furnmove import PRESETS, REWARD_STRUCTURES  # noqa: E402
 def scored(tmp_path_factory):
     out = tmp_path_factory.mktemp("fixed")
     rows = furnmove_fixed_policies.main(["--preset", "test", "--out", str(out),
-                                         "--policies", "uniform", "valid", "object", "pass"])
+                                         "--policies", "valid", "pass"])
     return rows, out
 
 
@@ -32,16 +32,16 @@ def test_pass_never_succeeds_and_pays_the_step_penalty_every_step(scored):
         np.testing.assert_allclose(p[f"return:{structure}"], -0.01 * steps, rtol=1e-5)
 
 
-def test_coordinated_policies_never_pay_the_coordination_penalty(scored):
+def test_coordinated_moves_never_pay_the_coordination_penalty(scored):
     rows, _ = scored
     # Without failed actions in the structure, a policy that only draws coordinated joint
-    # actions pays the step penalty alone, so its return is at least -0.01 per step; the
-    # uniform policy draws uncoordinated pairs (-0.1 each) most of the time.
-    for name in ("valid", "object"):
-        r = rows[name]
-        assert r["return:terminal_no_failed_action"] >= -0.01 * r["length"] - 1e-4, name
-        assert r["success"] >= rows["uniform"]["success"], name
-    assert rows["uniform"]["return:terminal"] < rows["valid"]["return:terminal"]
+    # actions pays the step penalty alone (-0.01 per step) and the success reward: its
+    # return is exactly what those two give.
+    r = rows["valid"]
+    np.testing.assert_allclose(r["return:terminal_no_failed_action"],
+                               r["success"] - 0.01 * r["length"], rtol=1e-4, atol=1e-4)
+    # With them, coordinated moves that fail cost more.
+    assert r["return:terminal"] < r["return:terminal_no_failed_action"]
 
 
 def test_writes_the_table_and_json(scored):

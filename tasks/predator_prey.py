@@ -1,8 +1,8 @@
 """Visual predator-prey (MPE simple_tag on MJX), declared: n predators (``--n``) on the n3
 world of :mod:`g2p_envs.predator_prey` with each preset's image size, the paper's feed-forward
-learners, the grid expert, GridToPix, GridToPix->DirectPix and DirectPix, and the team's episode
-reward (the sum over predators, the paper's measure; issue 27) beside one predator's and the
-collisions."""
+learners (the cpu presets' pixel models add a GRU), the grid expert, GridToPix,
+GridToPix->DirectPix and DirectPix, and the team's episode reward (the sum over predators, the
+paper's measure) beside one predator's and the collisions."""
 
 from __future__ import annotations
 
@@ -53,13 +53,17 @@ TRAIN_PRESETS = {
     # Sized for 2 CPU cores: the expert gets the paper's 3M steps (2 min), the pixel routines
     # 0.3M with a 32x32 image and quarter-width convs (at 40x40 and half width GridToPix's first
     # chunk, compile included, ran at 347 steps/s and the next took over 45 s for 28.8k steps).
+    # The pixel models have a GRU of 128 after the CNN, which sees the motion one frame hides
+    # (the paper's are feed-forward), and imitation takes 4 epochs of 4 minibatches per update:
+    # at n = 6 (shaped) GridToPix's team reward is 143.2 against the feed-forward student's
+    # 44.5 (results/predator_prey/README.md#a-recurrent-student).
     "cpu": TrainPreset(steps=300_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
-                       conv_widths=(8, 16, 16), num_minibatches=2, il_epochs=2,
-                       eval_fracs=(0.1, 0.5, 1.0)),
+                       conv_widths=(8, 16, 16), num_minibatches=2, il_epochs=4,
+                       il_minibatches=4, pixel_core="gru", eval_fracs=(0.1, 0.5, 1.0)),
     # The cpu preset with the pixel routines at 1M steps (about 3.3x).
     "cpu-1m": TrainPreset(steps=1_000_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
-                          conv_widths=(8, 16, 16), num_minibatches=2, il_epochs=2,
-                          eval_fracs=(0.1, 0.5, 1.0)),
+                          conv_widths=(8, 16, 16), num_minibatches=2, il_epochs=4,
+                          il_minibatches=4, pixel_core="gru", eval_fracs=(0.1, 0.5, 1.0)),
     # The paper's: 84x84, Nature-style CNN 32-64-64 (k4 s2), 3M steps.
     "paper": TrainPreset(steps=3_000_000, expert_steps=3_000_000, num_envs=512, rollout_len=50,
                          conv_widths=None),
@@ -82,8 +86,9 @@ ROUTINES = dict(PAPER_ROUTINES)
 
 
 def net_config(view: str, preset: TrainPreset) -> NetConfig:
-    """The paper's feed-forward models: an MLP on the grid vector, the Nature-style CNN
-    (k4 s2 convs, linear 256) on pixels; shared by all predators over the agent axis."""
+    """The paper's models: an MLP on the grid vector, the Nature-style CNN (k4 s2 convs,
+    linear 256) on pixels, feed-forward or with the preset's recurrent core after the CNN
+    (``preset.pixel_core``); shared by all predators over the agent axis."""
     if view == "grid":
         return NetConfig(encoder="mlp", num_actions=5, vector_keys=("vec",),
                          mlp_layers=preset.mlp_layers, core="none")

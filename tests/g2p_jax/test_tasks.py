@@ -168,6 +168,17 @@ def test_predator_prey_paths_and_headline_metrics():
         "reward": "team_return", "per-predator": "return", "collisions": "collisions"}
 
 
+def test_predator_prey_cpu_students_are_recurrent_and_the_papers_feed_forward():
+    spec = TASKS["predator_prey"]
+    for preset in ("cpu", "cpu-1m"):
+        for routine in ("gridtopix", "gridtopix_then_directpix", "directpix"):
+            cfg = spec.config(preset, routine)
+            assert (cfg.net.core, cfg.net.hidden_size) == ("gru", 128), (preset, routine)
+            assert (cfg.il.num_epochs, cfg.il.num_minibatches) == (4, 4)
+        assert spec.config(preset, "expert").net.core == "none"  # the grid MLP
+    assert spec.config("paper", "gridtopix").net.core == "none"
+
+
 def test_set_overrides_nested_config_fields_with_typed_values():
     from g2p_jax.experiment import override
 

@@ -698,6 +698,14 @@ def main(argv: list[str] | None = None) -> dict:
                 print(f"mpe n={predators} batch {batch}: {shown}", file=sys.stderr, flush=True)
                 save()
 
+    def add_profile(row: dict, label: str):
+        report["profile"].append(row)
+        shown = row.get("error") or (
+            f"{row['frames_per_s']:,.0f} frames/s, update {row['update_s']:.3f}s; alone: "
+            f"collect {row['collect_s']:.3f}s, learn {row['learn_s']:.3f}s")
+        print(f"profile {label}: {shown}", file=sys.stderr, flush=True)
+        save()
+
     def profile_section():
         preset = train_preset()
         task = world(args.train_image)
@@ -707,13 +715,7 @@ def main(argv: list[str] | None = None) -> dict:
                    **guarded(bench_profile, task, routine, preset,
                              args.train_envs or preset.num_envs, args.updates, args.repeats,
                              dtype, impl)}
-            report["profile"].append(row)
-            shown = row.get("error") or (
-                f"{row['frames_per_s']:,.0f} frames/s, update {row['update_s']:.3f}s; alone: "
-                f"collect {row['collect_s']:.3f}s, learn {row['learn_s']:.3f}s")
-            print(f"profile {routine} {dtype} {impl} convs: {shown}", file=sys.stderr,
-                  flush=True)
-            save()
+            add_profile(row, f"{routine} {dtype} {impl} convs")
 
     def cost_section():
         preset = train_preset()
@@ -764,13 +766,7 @@ def main(argv: list[str] | None = None) -> dict:
                        **guarded(bench_task_profile, spec, settings, routine, args.updates,
                                  args.repeats, args.train_envs)}
                 row.setdefault("compute_dtype", "float32")
-                report["profile"].append(row)
-                shown = row.get("error") or (
-                    f"{row['frames_per_s']:,.0f} frames/s, update {row['update_s']:.3f}s; "
-                    f"alone: collect {row['collect_s']:.3f}s, learn {row['learn_s']:.3f}s")
-                print(f"profile {name} {preset} {routine}: {shown}", file=sys.stderr,
-                      flush=True)
-                save()
+                add_profile(row, f"{name} {preset} {routine}")
 
     sections = {"env": env_section, "train": train_section, "mpe": mpe_section,
                 "profile": profile_section, "cost": cost_section, "tasks": tasks_section,

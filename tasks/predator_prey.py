@@ -126,14 +126,18 @@ def _check_n(n: int) -> str | None:
     return None if n >= 3 else "--n must be at least 3 (n // 3 prey)"
 
 
-# The paper's table A.3 and appendix text: the shaped structure's team episode reward.
+# The paper's appendix table "Visual predator-prey": the shaped structure's team episode
+# reward at 10% / 100% of the budget (the expert's one number). For n = 6 GridToPix the
+# appendix prose gives 237.1 where the table gives 192.5.
 PAPER = PaperNumbers(by="n", label="paper (shaped)", values={
-    (3, "gridtopix"): {"reward": (48.7,)},
-    (3, "gridtopix_then_directpix"): {"reward": (37.9,)},
-    (3, "directpix"): {"reward": ("no meaningful behaviour",)},
-    (6, "gridtopix"): {"reward": (237.1,)},
-    (6, "directpix"): {"reward": (-70.2,)},
+    (3, "expert"): {"reward": (65.0,)},
+    (3, "gridtopix"): {"reward": (-16.9, 48.7)},
+    (3, "gridtopix_then_directpix"): {"reward": (-17.1, 37.9)},
+    (3, "directpix"): {"reward": (-27.6, -28.0)},
     (6, "expert"): {"reward": (281.1,)},
+    (6, "gridtopix"): {"reward": (52.3, 192.5)},
+    (6, "gridtopix_then_directpix"): {"reward": (47.3, 175.5)},
+    (6, "directpix"): {"reward": (-71.2, -70.2)},
 })
 
 SPEC = TaskSpec(

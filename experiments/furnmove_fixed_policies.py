@@ -34,7 +34,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from g2p_envs.core import wrap_for_training
+from g2p_envs.core import Env, wrap_for_training
 from g2p_envs.furnmove import PRESETS, REWARD_STRUCTURES, FurnMove
 from g2p_envs.furnmove import env as fm
 from g2p_jax.evaluate import make_evaluate_actor, summarize
@@ -57,7 +57,7 @@ WEIGHTS: dict[str, Callable[[jax.Array], jax.Array]] = {
 }
 
 
-def weighted_actor(env, weights: Callable[[jax.Array], jax.Array]):
+def weighted_actor(env: Env, weights: Callable[[jax.Array], jax.Array]) -> Callable:
     """An actor of :func:`make_evaluate_actor` drawing each state's joint action with
     probability proportional to ``weights(coordination types)``."""
     def act(key, state, env_params):
@@ -69,7 +69,7 @@ def weighted_actor(env, weights: Callable[[jax.Array], jax.Array]):
     return act
 
 
-def pass_actor(env):
+def pass_actor(env: Env) -> Callable:
     """Both agents Pass in every state."""
     def act(key, state, env_params):
         n = jax.tree.leaves(state)[0].shape[0]
@@ -103,6 +103,7 @@ def score(task: FurnMove, split: str = "val", policies: tuple[str, ...] = POLICI
 
 
 def table(rows: dict[str, dict], caption: str) -> str:
+    """The markdown table of :func:`score`'s rows under ``caption``."""
     structures = list(REWARD_STRUCTURES)
     lines = [caption, "",
              "| policy | success | MD-SPL | length (joint steps) | "

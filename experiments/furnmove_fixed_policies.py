@@ -37,9 +37,8 @@ import jax.numpy as jnp
 from g2p_envs.core import Env, wrap_for_training
 from g2p_envs.furnmove import PRESETS, REWARD_STRUCTURES, FurnMove
 from g2p_envs.furnmove import env as fm
-from g2p_jax.evaluate import make_evaluate_actor, summarize
+from g2p_jax.evaluate import coordination_actor, make_evaluate_actor, summarize
 from g2p_jax.experiment import device_name
-from g2p_jax.networks import joint_actions
 
 
 def _share(mask: jax.Array) -> jax.Array:
@@ -55,18 +54,6 @@ WEIGHTS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "cordial_optimum": lambda types: 0.5 * _share(types == 0) + 0.5 * _share(types > 0),
     "object": lambda types: (types > 0).astype(jnp.float32),
 }
-
-
-def weighted_actor(env: Env, weights: Callable[[jax.Array], jax.Array]) -> Callable:
-    """An actor of :func:`make_evaluate_actor` drawing each state's joint action with
-    probability proportional to ``weights(coordination types)``."""
-    def act(key, state, env_params):
-        types = jax.vmap(env.coordination, in_axes=(0, None))(state, env_params)
-        logits = jnp.log(weights(types))
-        index = jax.random.categorical(key, logits, axis=-1)
-        return joint_actions(index, env.num_agents, env.num_actions)
-
-    return act
 
 
 def pass_actor(env: Env) -> Callable:
@@ -86,7 +73,7 @@ def score(task: FurnMove, split: str = "val", policies: tuple[str, ...] = POLICI
     """``{policy: {"success", "md_spl", "length", "return:<structure>" ...}}`` for each of
     ``policies``: the means over the fixed episodes of ``split`` (``length`` in joint steps,
     ``return`` one agent's)."""
-    actors = {name: (lambda env, w=w: weighted_actor(env, w)) for name, w in WEIGHTS.items()}
+    actors = {name: (lambda env, w=w: coordination_actor(env, w)) for name, w in WEIGHTS.items()}
     actors["pass"] = pass_actor
     out: dict[str, dict] = {}
     for name in policies:

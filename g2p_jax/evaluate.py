@@ -103,21 +103,28 @@ def random_actor(env: Env) -> Any:
     return act
 
 
-def random_valid_actor(env: Env) -> Any:
-    """Uniform random over the joint actions that are coordinated in each state
-    (:meth:`~g2p_envs.core.Env.coordination` >= 0: valid pairs of individual actions and valid
-    joint actions), as an actor of :func:`make_evaluate_actor`: what a policy that has learnt
-    coordination, and nothing about the goal, does."""
+def coordination_actor(env: Env, weights: Any) -> Any:
+    """An actor of :func:`make_evaluate_actor` that draws each state's joint action with
+    probability proportional to ``weights(types)``: f32[B, J] non-negative weights from the
+    coordination types int32[B, J] of the state's joint actions
+    (:meth:`~g2p_envs.core.Env.coordination`; -1 uncoordinated, 0 a valid pair of individual
+    actions, > 0 a valid joint action)."""
     if not env.has_coordination:
         raise ValueError(f"{type(env.unwrapped).__name__} declares no coordination types")
 
     def act(key, state, env_params):
         types = jax.vmap(env.coordination, in_axes=(0, None))(state, env_params)  # [B, J]
-        logits = jnp.where(types >= 0, 0.0, -jnp.inf)
-        index = jax.random.categorical(key, logits, axis=-1)
+        index = jax.random.categorical(key, jnp.log(weights(types)), axis=-1)
         return joint_actions(index, env.num_agents, env.num_actions)
 
     return act
+
+
+def random_valid_actor(env: Env) -> Any:
+    """Uniform random over the joint actions that are coordinated in each state (valid pairs
+    of individual actions and valid joint actions), a :func:`coordination_actor`: what a
+    policy that has learnt coordination, and nothing about the goal, does."""
+    return coordination_actor(env, lambda types: (types >= 0).astype(jnp.float32))
 
 
 def _episodes_evaluate(env: Env, act: Any, init_carry: Any, score_names: tuple[str, ...],

@@ -54,9 +54,8 @@ TRAIN_PRESETS = {
     # 0.3M with a 32x32 image and quarter-width convs (at 40x40 and half width GridToPix's first
     # chunk, compile included, ran at 347 steps/s and the next took over 45 s for 28.8k steps).
     # The pixel models have a GRU of 128 after the CNN, which sees the motion one frame hides
-    # (the paper's are feed-forward), and imitation takes 4 epochs of 4 minibatches per update:
-    # at n = 6 (shaped) GridToPix's team reward is 143.2 against the feed-forward student's
-    # 44.5 (results/predator_prey/README.md#a-recurrent-student).
+    # (the paper's are feed-forward), and imitation takes 4 epochs of 4 minibatches per update,
+    # which a recurrent student needs (results/predator_prey/README.md#a-recurrent-student).
     "cpu": TrainPreset(steps=300_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
                        conv_widths=(8, 16, 16), num_minibatches=2, il_epochs=4,
                        il_minibatches=4, pixel_core="gru", eval_fracs=(0.1, 0.5, 1.0)),

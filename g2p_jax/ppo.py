@@ -38,6 +38,13 @@ class PPOConfig:
             near 1); episode returns are reported unscaled.
         clip_value: clip the value loss as the ratio is clipped (habitat-lab); False: the plain
             squared error, so the critic may move by more than ``clip`` per update.
+        self_imitation_coef: weight of a self-imitation term (0: off): the negative log
+            probability of the actions taken on the rollout's steps that lead, within their
+            episode and the rollout, to an episode the env scores ``success`` > 0.5, averaged
+            over all steps (so it grows with the success rate). Under sparse rewards it keeps
+            the rare successes' actions from being outweighed by the dense penalties that
+            passing avoids (self-imitation learning, Oh et al. 2018, with the successes of
+            the current rollout instead of a replay buffer). Needs a ``success`` metric.
     """
 
     lr: float = 2.5e-4
@@ -57,6 +64,7 @@ class PPOConfig:
     coordination_anneal_steps: int = 0
     reward_scale: float = 1.0
     clip_value: bool = True
+    self_imitation_coef: float = 0.0
 
     def coordination_weight(self, env_steps: jax.Array) -> jax.Array:
         """f32[]: the CORDIAL loss's weight after ``env_steps`` environment steps."""
@@ -97,6 +105,21 @@ def gae(
     return adv, adv + value
 
 
+def leads_to_success(ep_done: jax.Array, success: jax.Array) -> jax.Array:
+    """f32[T, B]: 1 on the steps of a rollout whose episode ends in a success at that step or
+    later within the rollout, else 0. ep_done: bool[T, B]; success: f32[T, B] (read where
+    ep_done)."""
+    won = ep_done & (success > 0.5)
+
+    def body(after, inputs):
+        won_t, done_t = inputs
+        mark = won_t | (after & ~done_t)
+        return mark, mark
+
+    _, mark = jax.lax.scan(body, jnp.zeros_like(won[0]), (won, ep_done), reverse=True)
+    return mark.astype(jnp.float32)
+
+
 def cordial_loss(log_probs: jax.Array, coord: jax.Array) -> jax.Array:
     """cordial-sync's coordination loss f32[]: ``-0.5 * (mean log p over the joint actions of
     type 0 + mean log p over those of type > 0)``, averaged over rows. log_probs: f32[..., M]
@@ -111,15 +134,16 @@ def cordial_loss(log_probs: jax.Array, coord: jax.Array) -> jax.Array:
 
 def ppo_loss_fn(network: Policy, cfg: PPOConfig, clip: jax.Array,
                 coord_weight: jax.Array | float = 0.0):
-    """The clipped PPO objective over a minibatch ``(carry0, (transitions, adv, returns))``:
-    ``adv`` and ``returns`` have the shape of the values (f32[T, n], or f32[T, n, A] for a
-    joint policy), the policy terms go through the distribution's ``log_prob`` and
-    ``entropy``. With coordination types in the transitions and ``cfg.coordination_coef``
-    the CORDIAL loss is added at ``coord_weight``, the entropy bonus only once that weight is
-    down to its floor."""
+    """The clipped PPO objective over a minibatch ``(carry0, (transitions, adv, returns,
+    imitate))``: ``adv`` and ``returns`` have the shape of the values (f32[T, n], or
+    f32[T, n, A] for a joint policy), the policy terms go through the distribution's
+    ``log_prob`` and ``entropy``. With coordination types in the transitions and
+    ``cfg.coordination_coef`` the CORDIAL loss is added at ``coord_weight``, the entropy
+    bonus only once that weight is down to its floor. ``imitate`` (f32[T, n], or None) marks
+    the steps of the self-imitation term (``cfg.self_imitation_coef``)."""
 
     def loss_fn(params, minibatch):
-        carry0, (tr, adv, returns) = minibatch
+        carry0, (tr, adv, returns, imitate) = minibatch
         pi, value = unroll(network, params, tr.obs, tr.start, carry0)
         log_prob = pi.log_prob(tr.action)
         ratio = jnp.exp(log_prob - tr.log_prob)  # f32[T, n]
@@ -145,6 +169,11 @@ def ppo_loss_fn(network: Policy, cfg: PPOConfig, clip: jax.Array,
             extra = {"cordial_loss": coordination}
         else:
             policy_loss_all = policy_loss
+        if imitate is not None:
+            self_imitation = -(imitate * log_prob).mean()
+            policy_loss_all = policy_loss_all + cfg.self_imitation_coef * self_imitation
+            extra = {**extra, "self_imitation_loss": self_imitation,
+                     "self_imitation_frac": imitate.mean()}
         loss = policy_loss_all + cfg.value_coef * value_loss - entropy_coef * entropy
         aux = {**extra,
             "policy_loss": policy_loss,
@@ -160,11 +189,21 @@ def ppo_loss_fn(network: Policy, cfg: PPOConfig, clip: jax.Array,
 
 def ppo_batch(
     transitions: Transition, last_value: jax.Array, cfg: PPOConfig
-) -> tuple[Transition, jax.Array, jax.Array]:
+) -> tuple[Transition, jax.Array, jax.Array, jax.Array | None]:
+    """A rollout made ready for :func:`ppo_loss_fn`: ``(transitions, advantages, returns,
+    imitate)``, ``imitate`` f32[T, R] the self-imitation term's steps (None when that term is
+    off): :func:`leads_to_success`, repeated over the agents' rows of a per-agent policy."""
     adv, returns = gae(
         transitions.reward * cfg.reward_scale, transitions.value, transitions.done, last_value,
         cfg.gamma, cfg.gae_lambda,
     )
+    imitate = None
+    if cfg.self_imitation_coef:
+        if "success" not in transitions.ep_metrics:
+            raise ValueError("ppo.self_imitation_coef needs an env with a 'success' metric; "
+                             f"this one has {sorted(transitions.ep_metrics)}")
+        per_env = leads_to_success(transitions.ep_done, transitions.ep_metrics["success"])
+        imitate = jnp.repeat(per_env, transitions.log_prob.shape[1] // per_env.shape[1], axis=1)
     # The episode bookkeeping is not part of the loss; drop it so minibatching ignores it.
     tr = transitions._replace(ep_done=None, ep_metrics=None)
-    return tr, adv, returns
+    return tr, adv, returns, imitate

@@ -2,11 +2,12 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from toy_env import REWARD, Toy
 
 from g2p_envs.core import wrap_for_training
 from g2p_jax.networks import NetConfig
-from g2p_jax.ppo import PPOConfig, gae, ppo_batch
+from g2p_jax.ppo import PPOConfig, gae, leads_to_success, ppo_batch
 from g2p_jax.rollout import Transition
 from g2p_jax.routines import TrainConfig, Trainer
 
@@ -97,10 +98,11 @@ def test_reward_scale_scales_what_the_critic_learns_and_not_the_reported_returns
     tr = Transition(obs={}, start=jnp.asarray(done), action=zeros, log_prob=zeros, value=zeros,
                     reward=jnp.asarray(reward), done=jnp.asarray(done), target=zeros,
                     ep_done=jnp.asarray(done), ep_metrics={})
-    _, adv, ret = ppo_batch(tr, jnp.zeros(4), PPOConfig(reward_scale=0.1, gamma=0.9))
+    _, adv, ret, imitate = ppo_batch(tr, jnp.zeros(4), PPOConfig(reward_scale=0.1, gamma=0.9))
     want = gae_oracle(0.1 * reward, np.zeros((7, 4)), done, np.zeros(4), 0.9, 0.95)
     np.testing.assert_allclose(adv, want, atol=1e-6)
     np.testing.assert_allclose(ret, want, atol=1e-6)  # zero values: returns = advantages
+    assert imitate is None  # self-imitation is off by default
     # In a run: the same rollout under both scales reports the same episode returns.
     env = wrap_for_training(Toy(), REWARD)
     infos = []
@@ -119,12 +121,12 @@ def test_the_value_loss_is_clipped_only_with_clip_value():
     for clip_value in (True, False):
         trainer = Trainer(_toy_config(ppo=PPOConfig(clip_value=clip_value)), env)
         state = trainer.init(jax.random.PRNGKey(0), env.default_params)
-        _, (carry0, (tr, adv, ret)), _ = trainer.collect("rl", state, env.default_params, None,
-                                                         0, 10)
+        _, (carry0, (tr, adv, ret, imitate)), _ = trainer.collect(
+            "rl", state, env.default_params, None, 0, 10)
         # Old values 3 below the current ones: a clipped critic's error is taken at old + 0.1.
         shifted = tr._replace(value=tr.value - 3.0)
         loss = trainer.loss_fn("rl", clip=0.1)
-        _, aux = loss(state.params, (carry0, (shifted, adv, ret)))
+        _, aux = loss(state.params, (carry0, (shifted, adv, ret, imitate)))
         losses[clip_value] = float(aux["value_loss"])
         # The loss re-reads the values the rollout stored (same params, same observations).
         value = np.asarray(tr.value)
@@ -134,3 +136,53 @@ def test_the_value_loss_is_clipped_only_with_clip_value():
         np.testing.assert_allclose(losses[clip_value], clipped if clip_value else plain,
                                    rtol=1e-4)
     assert losses[True] > losses[False]
+
+
+def leads_to_success_oracle(ep_done, success):
+    """Per column, forward: a step is marked when the first episode end at or after it in
+    the rollout is a success."""
+    T, n = ep_done.shape
+    mark = np.zeros((T, n), np.float32)
+    for j in range(n):
+        for t in range(T):
+            ends = [u for u in range(t, T) if ep_done[u, j]]
+            mark[t, j] = float(bool(ends) and success[ends[0], j] > 0.5)
+    return mark
+
+
+def test_leads_to_success_marks_the_steps_of_won_episodes_in_the_rollout():
+    # Scripted: one column, episodes [0..2] won, [3..4] lost, [5..7] still running.
+    done = np.array([0, 0, 1, 0, 1, 0, 0, 0], bool)[:, None]
+    success = np.array([0, 0, 1, 0, 0, 0, 0, 0], np.float32)[:, None]
+    got = np.asarray(leads_to_success(jnp.asarray(done), jnp.asarray(success)))
+    np.testing.assert_array_equal(got[:, 0], [1, 1, 1, 0, 0, 0, 0, 0])
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        done = rng.random((12, 5)) < 0.3
+        success = (rng.random((12, 5)) < 0.5).astype(np.float32)
+        got = np.asarray(leads_to_success(jnp.asarray(done), jnp.asarray(success)))
+        np.testing.assert_array_equal(got, leads_to_success_oracle(done, success))
+
+
+def test_self_imitation_adds_the_negative_log_prob_of_the_marked_steps():
+    env = wrap_for_training(Toy(), REWARD)
+    trainer = Trainer(_toy_config(ppo=PPOConfig(self_imitation_coef=2.0)), env)
+    state = trainer.init(jax.random.PRNGKey(0), env.default_params)
+    _, (carry0, (tr, adv, ret, imitate)), _ = trainer.collect(
+        "rl", state, env.default_params, None, 0, 10)
+    assert imitate.shape == tr.log_prob.shape
+    assert 0.0 < float(imitate.mean()) < 1.0  # some steps lead to a success, not all
+    with_term = trainer.loss_fn("rl", clip=0.1)(state.params, (carry0, (tr, adv, ret, imitate)))
+    without = trainer.loss_fn("rl", clip=0.1)(state.params, (carry0, (tr, adv, ret, None)))
+    want = -np.mean(np.asarray(imitate) * np.asarray(tr.log_prob))  # the rollout's log probs
+    np.testing.assert_allclose(float(with_term[1]["self_imitation_loss"]), want, rtol=1e-4)
+    np.testing.assert_allclose(float(with_term[0] - without[0]), 2.0 * want, rtol=1e-4)
+
+
+def test_self_imitation_needs_a_success_metric():
+    zeros = jnp.zeros((3, 2))
+    tr = Transition(obs={}, start=zeros > 0, action=zeros, log_prob=zeros, value=zeros,
+                    reward=zeros, done=zeros > 0, target=zeros, ep_done=zeros > 0,
+                    ep_metrics={"return": zeros})
+    with pytest.raises(ValueError, match="'success' metric"):
+        ppo_batch(tr, jnp.zeros(2), PPOConfig(self_imitation_coef=1.0))

@@ -41,10 +41,10 @@ class PPOConfig:
         self_imitation_coef: weight of a self-imitation term (0: off): the negative log
             probability of the actions taken on the rollout's steps that lead, within their
             episode and the rollout, to an episode the env scores ``success`` > 0.5, averaged
-            over all steps (so it grows with the success rate). Under sparse rewards it keeps
-            the rare successes' actions from being outweighed by the dense penalties that
-            passing avoids (self-imitation learning, Oh et al. 2018, with the successes of
-            the current rollout instead of a replay buffer). Needs a ``success`` metric.
+            over all steps (so it grows with the success rate). Under sparse rewards it weighs
+            the rare successes' actions more against dense penalties (self-imitation
+            learning, Oh et al. 2018, with the successes of the current rollout instead of a
+            replay buffer). Needs a ``success`` metric.
     """
 
     lr: float = 2.5e-4

@@ -37,7 +37,7 @@ class TrainPreset:
     eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
     # Environments of the expert's updates; None: num_envs. A terminal-reward expert's progress
     # is bound by its number of PPO updates more than by their size, so fewer envs per update
-    # make it learn in fewer env steps (results/pointnav/cpu-paper-world/).
+    # make it learn in fewer env steps (results/pointnav/before-2a0f14e/cpu-paper-world/evidence/).
     expert_num_envs: int | None = None
     # Pixel learners' losses encode their frames in this many rematerialised chunks (memory
     # for compute; see NetConfig.encode_chunks).

@@ -4,7 +4,8 @@ A policy that has not learned anything yet acts (nearly) at random; under termin
 only learning signal is the rare episode where it happens to STOP within 0.2 m of the goal. This
 script measures that rate for a memoryless random policy with fixed action probabilities (the
 softmax of an initial logit bias, as the learners' ``action_bias`` sets it) on a PointNav world's
-train episodes, together with the start distances of the world's val episodes:
+train episodes, together with the start distances of the world's val episodes and how many
+train episodes are easy (the start sees the goal, or the path is nearly straight):
 
     python experiments/pointnav_explore.py --preset paper --out results/pointnav/explore
     python experiments/pointnav_explore.py --preset paper --world map_size_m=24 min_rooms=6 \\
@@ -46,6 +47,45 @@ def parse_world(pairs: list[str], cfg: PointNavConfig) -> PointNavConfig:
             raise SystemExit(f"--world can set numeric fields only, not {name}")
         changes[name] = kind(float(value))
     return dataclasses.replace(cfg, **changes)
+
+
+def line_of_sight(nav: np.ndarray, start: np.ndarray, goal: np.ndarray, cell: float) -> np.ndarray:
+    """Whether the straight segment from each start to its goal crosses navigable cells only.
+
+    Args:
+        nav: bool[N, N] navigable cells of the scene.
+        start, goal: f[E, 2] metres.
+        cell: cell size (m).
+
+    Returns:
+        bool[E]; the segment is sampled every cell / 8 (a corner cut shorter than that is missed).
+    """
+    start = np.asarray(start, np.float64)
+    goal = np.asarray(goal, np.float64)
+    length = np.hypot(*(goal - start).T).max(initial=0.0)
+    f = np.linspace(0.0, 1.0, int(np.ceil(8 * length / cell)) + 2)[None, :, None]
+    ij = np.floor((start[:, None] + f * (goal - start)[:, None]) / cell).astype(np.int64)
+    ij = np.clip(ij, 0, nav.shape[-1] - 1)
+    return nav[..., ij[..., 0], ij[..., 1]].all(axis=-1)
+
+
+def episode_shapes(env: PointNav, split: str = "train") -> dict[str, float]:
+    """Shares of a split's fixed episodes that are easy: the start sees the goal (a straight
+    segment of navigable cells), the geodesic is less than 1.1 times the straight-line distance
+    (habitat's generator keeps such pairs with probability 20 (ratio - 0.98)^2), d0 under 2 m
+    and under 3 m; plus the median d0 (m)."""
+    params = env.default_params
+    table = getattr(params, split)
+    start, goal = np.asarray(table.start), np.asarray(table.goal)
+    d0 = np.asarray(table.d0, np.float64)
+    nav = np.asarray(params.nav)[np.asarray(table.scene)]
+    sees = np.array([line_of_sight(n, s[None], g[None], env.cfg.cell_m)[0]
+                     for n, s, g in zip(nav, start, goal, strict=True)])
+    ratio = d0 / np.maximum(np.hypot(*(start - goal).T), 1e-6)
+    return {"episodes": len(d0), "sees_goal": float(sees.mean()),
+            "ratio_under_1.1": float(np.mean(ratio < 1.1)),
+            "d0_under_2m": float(np.mean(d0 < 2.0)), "d0_under_3m": float(np.mean(d0 < 3.0)),
+            "d0_median": float(np.median(d0))}
 
 
 def random_policy_episodes(
@@ -112,8 +152,13 @@ def main(argv: list[str] | None = None) -> None:
                    "p10": float(np.percentile(val_d0, 10)),
                    "p90": float(np.percentile(val_d0, 90)),
                    "frac_under_3m": float(np.mean(val_d0 < 3.0))},
+        "train_episodes": episode_shapes(env, "train"),
         "policies": {},
     }
+    shapes = out["train_episodes"]
+    print(f"  train episodes: {100 * shapes['sees_goal']:.1f}% see the goal, "
+          f"{100 * shapes['ratio_under_1.1']:.1f}% geodesic/straight < 1.1, "
+          f"{100 * shapes['d0_under_2m']:.1f}% d0 < 2 m", flush=True)
     rows = []
     for name, logits in PRIORS.items():
         t0 = time.time()
@@ -136,6 +181,7 @@ def main(argv: list[str] | None = None) -> None:
               f"{res['successes_per_1m_steps']:.1f} per 1M steps", flush=True)
         rows.append(f"| {tag} | {cfg.map_size_m:g} m, {cfg.min_rooms}-{cfg.max_rooms} rooms | "
                     f"{out['val_d0']['median']:.1f} | {100 * out['val_d0']['frac_under_3m']:.1f} | "
+                    f"{100 * shapes['sees_goal']:.1f} | {100 * shapes['d0_under_2m']:.1f} | "
                     f"{name} | {res['mean_episode_steps']:.1f} | {n_succ} / {args.episodes} | "
                     f"{res['successes_per_1m_steps']:.1f} |")
     os.makedirs(args.out, exist_ok=True)
@@ -144,9 +190,10 @@ def main(argv: list[str] | None = None) -> None:
     table = os.path.join(args.out, "table.md")
     if not os.path.exists(table):
         with open(table, "w") as f:
-            f.write("| world | floorplans | val d0 median (m) | val d0 < 3 m (%) | policy | "
+            f.write("| world | floorplans | val d0 median (m) | val d0 < 3 m (%) | "
+                    "train: start sees goal (%) | train: d0 < 2 m (%) | policy | "
                     "steps / episode | successes | per 1M steps |\n"
-                    "|---|---|---|---|---|---|---|---|\n")
+                    "|---|---|---|---|---|---|---|---|---|---|\n")
     with open(table, "a") as f:
         f.write("\n".join(rows) + "\n")
 

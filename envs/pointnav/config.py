@@ -117,10 +117,10 @@ PRESETS: dict[str, PointNavConfig] = {
         grid_cell_m=0.3,
     ),
     # The paper's sizes: 256x256 RGB, a 100x100 egocentric map at 0.1 m, apartment-sized
-    # floorplans. 8 m maps of 2-4 rooms give val geodesic start distances of median 6.7 m
-    # (10% under 3 m, 90% under 10.2 m). 24 m maps of 6-12 rooms gave a median of 19.3 m
-    # (0.6% under 3 m), on which a terminal-reward grid expert had 9 training successes in
-    # 40M steps, none after the first 10M
+    # floorplans. 8 m maps of 2-4 rooms give val geodesic start distances of median 6.8 m
+    # (6.8% under 3 m, 90% under 10.1 m), and 1.0% of the train starts see their goal. 24 m
+    # maps of 6-12 rooms gave a median of 19.3 m (0.6% under 3 m), on which a terminal-reward
+    # grid expert had 9 training successes in 40M steps, none after the first 10M
     # (results/pointnav/paper-24m-evidence/, results/pointnav/explore/).
     "paper": PointNavConfig(
         map_size_m=8.0,

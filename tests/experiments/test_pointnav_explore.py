@@ -70,3 +70,27 @@ def test_bad_world_overrides_are_refused():
         pointnav_explore.main(["--preset", "test", "--world", "map_size_m"])
     with pytest.raises(SystemExit):
         pointnav_explore.main(["--preset", "test", "--episodes", "0"])
+
+
+def test_line_of_sight_of_scripted_segments():
+    # A 5x5 grid of 1 m cells with one blocked cell at (2, 2).
+    nav = np.ones((5, 5), bool)
+    nav[2, 2] = False
+    start = np.array([[0.5, 2.5], [0.5, 0.5], [0.5, 0.5], [2.5, 0.5], [1.9, 1.5]])
+    goal = np.array([[4.5, 2.5], [4.5, 0.5], [4.5, 4.5], [2.5, 1.9], [2.5, 3.5]])
+    # Through the block; along the bottom row; the diagonal through (2, 2); up to the block's
+    # edge; a segment that enters (2, 2) at its lower left corner region.
+    sees = pointnav_explore.line_of_sight(nav, start, goal, 1.0)
+    assert sees.tolist() == [False, True, False, True, False]
+
+
+def test_episode_shapes_agree_with_the_episode_table(env):
+    shapes = pointnav_explore.episode_shapes(env, "train")
+    table = env.default_params.train
+    d0 = np.asarray(table.d0)
+    assert shapes["episodes"] == len(d0)
+    assert shapes["d0_under_2m"] == pytest.approx(np.mean(d0 < 2.0))
+    assert shapes["d0_median"] == pytest.approx(np.median(d0))
+    # Every start that sees its goal has a geodesic equal to the straight line (to the
+    # lookup's error), so its ratio is under 1.1: that share bounds the line-of-sight share.
+    assert 0.0 <= shapes["sees_goal"] <= shapes["ratio_under_1.1"] <= 1.0

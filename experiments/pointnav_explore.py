@@ -17,7 +17,6 @@ Writes ``OUT/TAG.json`` and appends a row per policy to ``OUT/table.md``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import time
@@ -26,27 +25,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from g2p_envs.pointnav.config import PRESETS, PointNavConfig
+from g2p_envs.pointnav.config import PRESETS
 from g2p_envs.pointnav.env import PointNav
 from g2p_jax.experiment import device_name
+from g2p_jax.overrides import override_all
 
 # Initial logits of (STOP, FORWARD, LEFT, RIGHT): uniform, and the STOP prior of the presets.
 PRIORS = {"uniform": (0.0, 0.0, 0.0, 0.0), "stop-3": (-3.0, 0.0, 0.0, 0.0)}
-
-
-def parse_world(pairs: list[str], cfg: PointNavConfig) -> PointNavConfig:
-    """Apply ``field=value`` overrides (typed like the config's field) to ``cfg``."""
-    changes = {}
-    names = {f.name for f in dataclasses.fields(cfg)}
-    for pair in pairs:
-        name, sep, value = pair.partition("=")
-        if not sep or name not in names:
-            raise SystemExit(f"--world takes FIELD=VALUE with a PointNavConfig field, not {pair!r}")
-        kind = type(getattr(cfg, name))
-        if kind not in (int, float):
-            raise SystemExit(f"--world can set numeric fields only, not {name}")
-        changes[name] = kind(float(value))
-    return dataclasses.replace(cfg, **changes)
 
 
 def line_of_sight(nav: np.ndarray, start: np.ndarray, goal: np.ndarray, cell: float) -> np.ndarray:
@@ -127,7 +112,7 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--preset", default="cpu-small", choices=sorted(PRESETS))
     p.add_argument("--world", nargs="*", default=[], metavar="FIELD=VALUE",
-                   help="overrides of the preset's world (numeric PointNavConfig fields)")
+                   help="overrides of the preset's world (PointNavConfig fields)")
     p.add_argument("--tag", default=None, help="name of the outputs (default: the preset)")
     p.add_argument("--episodes", type=int, default=8192)
     p.add_argument("--out", default="runs/explore")
@@ -135,7 +120,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.episodes < 1:
         raise SystemExit("--episodes must be positive")
 
-    cfg = parse_world(args.world, PRESETS[args.preset])
+    try:
+        cfg = override_all(PRESETS[args.preset], args.world, flag="--world")
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
     tag = args.tag or args.preset
     t0 = time.time()
     env = PointNav(cfg)

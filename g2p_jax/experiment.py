@@ -36,6 +36,7 @@ from g2p_jax.evaluate import (
     summarize,
 )
 from g2p_jax.networks import COMPUTE_DTYPES
+from g2p_jax.overrides import override_all
 from g2p_jax.parallel import make_mesh
 from g2p_jax.rollout import Teacher, oracle_teacher, policy_teacher
 from g2p_jax.routines import TrainConfig
@@ -76,43 +77,6 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    "give other --results/--runs than the preset's runs)")
 
 
-def _parse_value(text: str, current: Any, field: str) -> Any:
-    """``text`` as a value of the type of ``current`` (bool, int, float, str or None)."""
-    try:
-        if isinstance(current, bool):
-            if text.lower() not in ("true", "false"):
-                raise ValueError
-            return text.lower() == "true"
-        if current is None:
-            return None if text.lower() == "none" else float(text)
-        if isinstance(current, (int, float, str)):
-            return type(current)(text)
-    except ValueError:
-        raise ValueError(f"--set {field}: {text!r} is not a {type(current).__name__}") from None
-    raise ValueError(f"--set {field}: a {type(current).__name__} field cannot be set from the "
-                     "command line")
-
-
-def override(cfg: Any, assignment: str, prefix: str = "") -> Any:
-    """``cfg`` (a dataclass) with one ``a.b=value`` assignment applied to its nested dataclass
-    fields; unknown fields and badly typed values are ValueErrors naming them."""
-    field, sep, text = assignment.partition("=")
-    if not sep or not field:
-        raise ValueError(f"--set {prefix + assignment!r}: expected FIELD=VALUE")
-    head, _, rest = field.partition(".")
-    names = {f.name for f in dataclasses.fields(cfg)}
-    if head not in names:
-        raise ValueError(f"--set {prefix + field}: {type(cfg).__name__} has no field {head!r} "
-                         f"(fields: {', '.join(sorted(names))})")
-    current = getattr(cfg, head)
-    if rest:
-        if not dataclasses.is_dataclass(current):
-            raise ValueError(f"--set {prefix + field}: {head!r} has no fields")
-        return dataclasses.replace(cfg, **{head: override(current, f"{rest}={text}",
-                                                          f"{prefix}{head}.")})
-    return dataclasses.replace(cfg, **{head: _parse_value(text, current, prefix + field)})
-
-
 def apply_run_arguments(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
     """``cfg`` with the options of :func:`add_run_arguments` that shape a run (the compute
     dtype, the encode chunks, the number of envs) applied. A checkpoint made with other values
@@ -123,9 +87,7 @@ def apply_run_arguments(cfg: TrainConfig, args: argparse.Namespace) -> TrainConf
     cfg = dataclasses.replace(cfg, net=net)
     if args.num_envs is not None:
         cfg = dataclasses.replace(cfg, num_envs=args.num_envs)
-    for assignment in args.overrides:
-        cfg = override(cfg, assignment)
-    return cfg
+    return override_all(cfg, args.overrides)
 
 
 def check_run_arguments(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -170,7 +132,7 @@ def check_teacher(spec: TaskSpec, settings: Mapping[str, Any], path: str) -> Non
     if policy.view != want.view:
         problems.append(f"it reads the {policy.view!r} view; {spec.name}'s teachers read "
                         f"{want.view!r}")
-    here = spec.world(settings["preset"])
+    here = spec.world(settings["preset"], settings.get("world_overrides", ()))
     if info.get("world") is not None and here is not None:
         # Field by field, leaving out what only the pixel view reads: a grid teacher of the
         # same world with another camera still teaches.
@@ -465,7 +427,7 @@ def run_info_of(spec: TaskSpec, settings: Mapping[str, Any]) -> dict:
     """What a run of ``spec`` in ``settings`` records beside its config: the task, the
     settings and the world config (which :func:`check_teacher` compares)."""
     info = {"task": spec.name, **settings}
-    world = spec.world(settings["preset"])
+    world = spec.world(settings["preset"], settings.get("world_overrides", ()))
     if world is not None:
         info["world"] = world
     return info
@@ -477,7 +439,10 @@ def summary_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) ->
     metric says), the env steps, the wall time and the paper's numbers for these settings."""
     header = ["routine", *(f"{m.heading} {' / '.join(m.at)}" for m in spec.metrics),
               "env steps", "wall time", *paper_headings(spec)]
-    lines = [spec.caption.format(**settings, device=summary["device"]), "",
+    caption = spec.caption.format(**settings, device=summary["device"])
+    if settings.get("world_overrides"):
+        caption += f" World overrides: {', '.join(settings['world_overrides'])}."
+    lines = [caption, "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name in spec.routines:
         entry = summary["routines"].get(name)
@@ -594,8 +559,8 @@ def check_plan(spec: TaskSpec, args: argparse.Namespace, configs: Mapping[str, T
 
 def parse_args(spec: TaskSpec, argv: list[str] | None = None) -> argparse.Namespace:
     """The command line of ``spec``'s script: ``--routine`` (a routine, a group or ``all``),
-    ``--reward``, the task's own options, ``--preset`` and :func:`add_run_arguments`'
-    options; bad values exit with a usage message."""
+    ``--reward``, the task's own options, ``--preset``, ``--world`` and
+    :func:`add_run_arguments`' options; bad values exit with a usage message."""
     p = argparse.ArgumentParser(prog=os.path.basename(spec.script), description=spec.description)
     groups = "".join(f"'{g}' ({', '.join(m)}), " for g, m in spec.groups.items())
     p.add_argument("--routine", default=spec.default_routine, choices=spec.routine_choices,
@@ -605,9 +570,17 @@ def parse_args(spec: TaskSpec, argv: list[str] | None = None) -> argparse.Namesp
         p.add_argument(f"--{option.name}", type=option.type, default=option.default,
                        help=option.help)
     p.add_argument("--preset", default=spec.default_preset, choices=sorted(spec.learner_presets))
+    p.add_argument("--world", action="append", default=[], metavar="FIELD=VALUE",
+                   dest="world_overrides",
+                   help="override one field of the preset's world config, e.g. max_rooms=2 "
+                   "(repeatable); the runs go to a folder named after the overrides")
     add_run_arguments(p)
     args = p.parse_args(argv)
     check_run_arguments(p, args)
+    try:
+        spec.world_config(args.preset, args.world_overrides)
+    except ValueError as err:
+        p.error(str(err))
     for option in spec.options:
         message = None if option.check is None else option.check(getattr(args, option.name))
         if message:
@@ -617,12 +590,12 @@ def parse_args(spec: TaskSpec, argv: list[str] | None = None) -> argparse.Namesp
 
 def main(spec: TaskSpec, argv: list[str] | None = None) -> dict:
     """Runs ``spec``'s command line (``argv``; default ``sys.argv[1:]``): each routine of
-    ``--routine`` in turn, resuming from its checkpoints under
-    ``<runs>/<task>/<preset>[/<options>]/<reward>/<routine>/seed<k>[-steps<N>]/`` and recorded
-    below ``<results>/<task>/<preset>[/<options>]/<reward>/`` (:func:`run_and_record`:
+    ``--routine`` in turn, resuming from its checkpoints under ``<runs>/<where>/<routine>/
+    seed<k>[-steps<N>]/`` and recorded below ``<results>/<where>/`` (:func:`run_and_record`:
     metrics, config, ``summary.json``, ``table.md``, ``learning_curves.png``; under
-    :func:`result_name`). Every config is built, every needed teacher checked and the plan
-    validated (:func:`check_plan`) before the env is. Returns the summary (``{"device",
+    :func:`result_name`), where ``<where>`` is ``<task>/<preset>[/<options>][/world-<overrides>]/
+    <reward>`` (:meth:`TaskSpec.path`). Every config is built, every needed teacher checked
+    and the plan validated (:func:`check_plan`) before the env is. Returns the summary (``{"device",
     "devices", "command", "jax", "routines": {name: entry}}``).
 
     Exits (``SystemExit``) with one line on a problem (status 1; :class:`RunError` errors such as
@@ -639,7 +612,8 @@ def _main(spec: TaskSpec, argv: list[str] | None) -> dict:
     given = sys.argv[1:] if argv is None else argv
     command = " ".join(["python", spec.script] + [shlex.quote(a) for a in given])
     settings = spec.settings(args.preset, args.reward,
-                             {o.name: getattr(args, o.name) for o in spec.options})
+                             {o.name: getattr(args, o.name) for o in spec.options},
+                             world=args.world_overrides)
     where = spec.path(settings)
     results_dir, runs_dir = os.path.join(args.results, where), os.path.join(args.runs, where)
     title = spec.title.format(**settings)

@@ -18,13 +18,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import jax
 
 from g2p_envs.core import Env, RewardStructure, wrap_for_training
 from g2p_jax.networks import NetConfig
+from g2p_jax.overrides import override_all
 from g2p_jax.routines import NEEDS_TEACHER, ROUTINES, TEACHERS, TrainConfig, Trainer
 from g2p_jax.runner import make_run_evaluate
 
@@ -317,25 +318,42 @@ class TaskSpec:
         raise ValueError(f"task {self.name!r} has no routine or group {routine!r}; choose "
                          f"from {self.routine_choices}")
 
-    def settings(self, preset: str, reward: str,
-                 options: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """What names one results folder: the preset, the reward and every task option
-        (missing options take their defaults)."""
+    def settings(self, preset: str, reward: str, options: Mapping[str, Any] | None = None,
+                 world: Sequence[str] = ()) -> dict[str, Any]:
+        """What names one results folder: the preset, the reward, every task option (missing
+        options take their defaults) and, when given, ``world``: ``FIELD=VALUE`` overrides of
+        the preset's world config (``"world_overrides"``, sorted by field)."""
         given = dict(options or {})
-        return {"preset": preset, "reward": reward,
-                **{o.name: given.get(o.name, o.default) for o in self.options}}
+        out = {"preset": preset, "reward": reward,
+               **{o.name: given.get(o.name, o.default) for o in self.options}}
+        if world:
+            out["world_overrides"] = sorted(world, key=lambda a: a.partition("=")[0])
+        return out
 
     def path(self, settings: Mapping[str, Any]) -> str:
         """The results/runs folder of ``settings`` below the roots, e.g. ``pointnav/test/
-        terminal`` or ``predator_prey/test/n3/shaped``."""
+        terminal``, ``predator_prey/test/n3/shaped`` or, with world overrides,
+        ``pointnav/test/world-max_rooms=1,min_rooms=1/terminal``."""
         parts = [self.name, str(settings["preset"])]
         parts += [o.path.format(settings[o.name]) for o in self.options if o.path]
+        if settings.get("world_overrides"):
+            parts.append("world-" + ",".join(settings["world_overrides"]))
         return "/".join([*parts, str(settings["reward"])])
 
-    def world(self, preset: str) -> dict[str, Any] | None:
-        """Preset ``preset``'s world config as JSON values (as a run records it); None when
-        the config is not a dataclass (then teachers are checked by the preset's name)."""
+    def world_config(self, preset: str, overrides: Sequence[str] = ()) -> Any:
+        """Preset ``preset``'s world config with the ``FIELD=VALUE`` ``overrides`` applied
+        (:func:`g2p_jax.overrides.override`; a ValueError names a bad one)."""
         world = self.world_presets[preset]
+        if overrides and not dataclasses.is_dataclass(world):
+            raise ValueError(f"--world: task {self.name!r}'s world config "
+                             f"({type(world).__name__}) has no fields to set")
+        return override_all(world, overrides, flag="--world")
+
+    def world(self, preset: str, overrides: Sequence[str] = ()) -> dict[str, Any] | None:
+        """Preset ``preset``'s world config (with ``overrides``) as JSON values (as a run
+        records it); None when the config is not a dataclass (then teachers are checked by
+        the preset's name)."""
+        world = self.world_config(preset, overrides)
         if not dataclasses.is_dataclass(world):
             return None
         return json.loads(json.dumps(dataclasses.asdict(world)))
@@ -343,7 +361,8 @@ class TaskSpec:
     def build_env(self, settings: Mapping[str, Any]) -> Env:
         """The bare env of ``settings`` (not yet wrapped for training)."""
         options = {o.name: settings[o.name] for o in self.options}
-        return self.make_env(self.world_presets[settings["preset"]], options)
+        world = self.world_config(settings["preset"], settings.get("world_overrides", ()))
+        return self.make_env(world, options)
 
     def config(self, preset: str, routine: str, steps: int | None = None,
                seed: int = 0) -> TrainConfig:

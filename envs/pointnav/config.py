@@ -44,6 +44,10 @@ class PointNavConfig:
     # --- episodes (habitat's PointNav generator rules) ---
     min_geodesic_m: float = 1.0
     max_geodesic_m: float = 30.0
+    # Habitat's geodesic-to-Euclid ratio threshold: a start whose geodesic is less than this many
+    # times its straight-line distance is kept only with probability 20 (ratio - 0.98)^2.
+    # 0 keeps every start.
+    min_geodesic_ratio: float = 1.1
     min_island_radius_m: float = 1.5
     # Val and test scenes are unseen: a candidate whose solid layout differs from some train
     # scene's in less than this share of the map's cells (e.g. the empty one-room box, which

@@ -285,6 +285,7 @@ class PointNav(Env[PointNavState, PointNavParams]):
                         cfg.cell_m,
                         cfg.min_geodesic_m,
                         cfg.max_geodesic_m,
+                        min_ratio=cfg.min_geodesic_ratio,
                     )
                     accepted.append(acc)
                     ids.append(c)

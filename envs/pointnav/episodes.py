@@ -55,12 +55,15 @@ def accept_starts(
     min_geo: float,
     max_geo: float,
     max_candidates: int = 2048,
+    min_ratio: float = 1.1,
 ) -> tuple[np.ndarray, np.ndarray]:
     """All accepted candidate starts for one goal, in random order.
 
     Candidates: one per navigable cell (at most ``max_candidates`` cells, drawn without
     replacement), at a uniform random point of the cell, so candidates are uniform over the
-    navigable area.
+    navigable area. Kept: geodesic d0 in [``min_geo``, ``max_geo``], and a geodesic/Euclidean
+    ratio of at least ``min_ratio`` (habitat's 1.1), or below it with probability
+    20 (ratio - 0.98)^2 (habitat's thinning of nearly straight episodes).
 
     Returns:
         (starts f32[K, 2] metres, d0 f32[K] metres).
@@ -74,7 +77,7 @@ def accept_starts(
     euclid = np.maximum(np.hypot(*(pos - goal).T), 1e-6)
     ratio = d0 / euclid
     keep = (d0 >= min_geo) & (d0 <= max_geo)
-    keep &= (ratio >= 1.1) | (rng.random(len(pos)) < 20.0 * (ratio - 0.98) ** 2)
+    keep &= (ratio >= min_ratio) | (rng.random(len(pos)) < 20.0 * (ratio - 0.98) ** 2)
     idx = np.flatnonzero(keep)
     rng.shuffle(idx)
     return pos[idx].astype(np.float32), d0[idx]

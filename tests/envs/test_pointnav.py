@@ -445,6 +445,31 @@ def test_straight_episodes_are_thinned_like_habitat():
     assert abs(kept - expected) < 5 * math.sqrt(expected)
 
 
+def test_a_zero_ratio_threshold_keeps_every_start_in_range():
+    """min_ratio = 0 (PointNavConfig.min_geodesic_ratio) turns habitat's thinning off: every
+    candidate whose d0 is in [min, max] is kept, the same candidates as the generator draws."""
+    n, cell = 60, 0.1
+    solid = np.zeros((n, n), bool)
+    solid[:2], solid[-2:], solid[:, :2], solid[:, -2:] = True, True, True, True
+    nav = inflate(solid, cell, 0.1)
+    goal = np.array([30, 30])
+    field = compute_fields(nav[None], goal[None], cell)[0]
+    starts, d0 = episodes_lib.accept_starts(np.random.default_rng(5), field, nav, goal, cell,
+                                            1.0, 2.0, max_candidates=10**9, min_ratio=0.0)
+    # The same draws: one point per navigable cell, in cell order.
+    cells = np.argwhere(nav)
+    pos = (cells + np.random.default_rng(5).uniform(0.01, 0.99, cells.shape)) * cell
+    d = geodesic_at_np(field, blocked_sums(nav), pos, (goal + 0.5) * cell, cell)
+    want = pos[(d >= 1.0) & (d <= 2.0)]
+    assert len(starts) == len(want) > 100
+    order = lambda a: a[np.lexsort(a.T)]  # noqa: E731
+    np.testing.assert_allclose(order(starts), order(want.astype(np.float32)))
+    # Habitat's threshold keeps a few percent of these all-straight starts.
+    kept, _ = episodes_lib.accept_starts(np.random.default_rng(5), field, nav, goal, cell,
+                                         1.0, 2.0, max_candidates=10**9)
+    assert 0 < len(kept) < 0.1 * len(want)
+
+
 def test_splits_are_disjoint_fixed_and_deterministic():
     env = tiny_env()
     params = env.default_params

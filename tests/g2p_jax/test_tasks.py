@@ -8,6 +8,7 @@ import json
 import os
 
 import pytest
+from toy_env import Toy
 from toy_task import TOY_ROUTINES, toy_spec, toy_train_config
 
 from g2p_jax import experiment
@@ -60,11 +61,66 @@ def test_bad_arguments_fail_before_the_env_is_built(tmp_path):
     with pytest.raises(SystemExit, match="student needs a teacher: run --routine grid_rl"):
         experiment.main(spec, ["--routine", "student", *common])
     for bad in (["--routine", "expert"], ["--length", "0"], ["--preset", "paper"],
-                ["--steps", "0"]):
+                ["--steps", "0"], ["--world", "num_actions=3"]):  # its world is a plain dict
         with pytest.raises(SystemExit) as err:
             experiment.main(spec, [*bad, *common])
         assert err.value.code == 2, bad  # argparse's usage error
     assert built == [] and not (tmp_path / "results").exists()
+
+
+@dataclasses.dataclass(frozen=True)
+class ToyWorld:
+    num_actions: int = 4
+    shade: float = 0.0  # read by nothing: a world field that a run can set
+
+
+def test_world_overrides_name_the_folder_reach_the_env_and_guard_the_teacher(tmp_path):
+    worlds = []
+
+    def make_env(world, options):
+        worlds.append(world)
+        return Toy(num_actions=world.num_actions, length=options["length"])
+
+    spec, _ = toy_spec(world_presets={"test": ToyWorld()}, make_env=make_env)
+    results, runs = tmp_path / "results", tmp_path / "runs"
+    common = ["--results", str(results), "--runs", str(runs), "--no-progress"]
+    for bad in (["--world", "shade"], ["--world", "nope=1"], ["--world", "shade=dark"]):
+        with pytest.raises(SystemExit) as err:
+            experiment.main(spec, [*bad, *common])
+        assert err.value.code == 2, bad  # usage errors, before anything is built
+    assert worlds == [] and not results.exists()
+
+    experiment.main(spec, ["--routine", "grid_rl", "--world", "shade=0.5", *common])
+    assert worlds == [ToyWorld(shade=0.5)]
+    out = results / "toy/test/len8/world-shade=0.5/terminal"
+    saved = json.loads((out / "grid_rl.config.json").read_text())
+    assert saved["world"] == {"num_actions": 4, "shade": 0.5}
+    assert saved["world_overrides"] == ["shade=0.5"]
+    assert (out / "table.md").read_text().splitlines()[0].endswith("World overrides: shade=0.5.")
+    # A student of the preset's own world refuses that teacher, before building its env; one
+    # of the same world finds it in its own folder.
+    teacher = runs / "toy/test/len8/world-shade=0.5/terminal/grid_rl/seed0"
+    with pytest.raises(SystemExit, match=r"its world has shade=0.5, this run's \(test\) has 0.0"):
+        experiment.main(spec, ["--routine", "student", "--teacher", str(teacher), *common])
+    assert len(worlds) == 1
+    summary = experiment.main(spec, ["--routine", "student", "--world", "shade=0.5", *common])
+    assert summary["routines"]["student"]["teacher"] == str(teacher)
+    assert worlds[-1] == ToyWorld(shade=0.5)
+
+
+def test_world_overrides_are_typed_sorted_and_name_the_path():
+    spec = TASKS["pointnav"]
+    settings = spec.settings("test", "terminal", world=["min_geodesic_ratio=0", "max_rooms=1"])
+    assert settings["world_overrides"] == ["max_rooms=1", "min_geodesic_ratio=0"]
+    assert spec.path(settings) == "pointnav/test/world-max_rooms=1,min_geodesic_ratio=0/terminal"
+    world = spec.world_config("test", settings["world_overrides"])
+    assert (world.max_rooms, world.min_geodesic_ratio) == (1, 0.0)
+    assert isinstance(world.min_geodesic_ratio, float)
+    assert spec.world("test", ["max_rooms=1"])["max_rooms"] == 1
+    assert spec.world("test")["max_rooms"] == 2  # the preset's own
+    assert "world_overrides" not in spec.settings("test", "terminal")
+    with pytest.raises(ValueError, match="--world nope: PointNavConfig has no field 'nope'"):
+        spec.world_config("test", ["nope=1"])
 
 
 @pytest.mark.parametrize("change, message", [
@@ -180,7 +236,7 @@ def test_predator_prey_cpu_students_are_recurrent_and_the_papers_feed_forward():
 
 
 def test_set_overrides_nested_config_fields_with_typed_values():
-    from g2p_jax.experiment import override
+    from g2p_jax.overrides import override
 
     cfg = TASKS["furnmove"].config("test", "expert")
     got = override(override(override(cfg, "ppo.lr=3e-4"), "ppo.normalize_advantage=true"),

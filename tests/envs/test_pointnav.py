@@ -417,14 +417,20 @@ def test_episode_tables_follow_the_generator_rules():
             assert np.all(labels[ij[mine, 0], ij[mine, 1]] == labels[g[mine, 0], g[mine, 1]])
 
 
-def test_straight_episodes_are_thinned_like_habitat():
-    """In an open room every ratio is < 1.1: starts survive with probability 20 (r - 0.98)^2."""
+def _open_room():
+    """A 6 m walled room of 0.1 m cells with no furniture, its goal cell in the middle:
+    (nav bool[60, 60], goal int[2], the goal's distance field, cell size)."""
     n, cell = 60, 0.1
     solid = np.zeros((n, n), bool)
     solid[:2], solid[-2:], solid[:, :2], solid[:, -2:] = True, True, True, True
     nav = inflate(solid, cell, 0.1)
     goal = np.array([30, 30])
-    field = compute_fields(nav[None], goal[None], cell)[0]
+    return nav, goal, compute_fields(nav[None], goal[None], cell)[0], cell
+
+
+def test_straight_episodes_are_thinned_like_habitat():
+    """In an open room every ratio is < 1.1: starts survive with probability 20 (r - 0.98)^2."""
+    nav, goal, field, cell = _open_room()
     rng = np.random.default_rng(0)
     kept, probs = 0, []
     for _ in range(20):
@@ -448,12 +454,7 @@ def test_straight_episodes_are_thinned_like_habitat():
 def test_a_zero_ratio_threshold_keeps_every_start_in_range():
     """min_ratio = 0 (PointNavConfig.min_geodesic_ratio) turns habitat's thinning off: every
     candidate whose d0 is in [min, max] is kept, the same candidates as the generator draws."""
-    n, cell = 60, 0.1
-    solid = np.zeros((n, n), bool)
-    solid[:2], solid[-2:], solid[:, :2], solid[:, -2:] = True, True, True, True
-    nav = inflate(solid, cell, 0.1)
-    goal = np.array([30, 30])
-    field = compute_fields(nav[None], goal[None], cell)[0]
+    nav, goal, field, cell = _open_room()
     starts, d0 = episodes_lib.accept_starts(np.random.default_rng(5), field, nav, goal, cell,
                                             1.0, 2.0, max_candidates=10**9, min_ratio=0.0)
     # The same draws: one point per navigable cell, in cell order.

@@ -114,6 +114,18 @@ def device_name() -> str:
     return f"{dev.platform} {dev.device_kind}"
 
 
+def field_defaults(cfg: Any) -> dict[str, Any]:
+    """The defaults of the fields of dataclass ``cfg``'s class, as JSON values (as a run
+    records its world); fields without a default are left out."""
+    out = {}
+    for f in dataclasses.fields(cfg):
+        if f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            out[f.name] = f.default_factory()
+    return json.loads(json.dumps(out))
+
+
 def check_teacher(spec: TaskSpec, settings: Mapping[str, Any], path: str) -> None:
     """Exits with one line naming the mismatch when the policy saved under ``path`` cannot
     teach ``spec``'s routines in ``settings``' world: another task, another view than the
@@ -135,11 +147,14 @@ def check_teacher(spec: TaskSpec, settings: Mapping[str, Any], path: str) -> Non
     here = spec.world(settings["preset"], settings.get("world_overrides", ()))
     if info.get("world") is not None and here is not None:
         # Field by field, leaving out what only the pixel view reads: a grid teacher of the
-        # same world with another camera still teaches.
+        # same world with another camera still teaches. A field the teacher's record lacks
+        # was added to the config after it ran, so it ran with that field's default.
+        defaults = field_defaults(spec.world_config(settings["preset"]))
         for field in sorted(set(info["world"]) | set(here)):
-            if field in spec.pixel_fields or info["world"].get(field) == here.get(field):
+            theirs = info["world"].get(field, defaults.get(field))
+            if field in spec.pixel_fields or theirs == here.get(field):
                 continue
-            problems.append(f"its world has {field}={info['world'].get(field)}, this run's "
+            problems.append(f"its world has {field}={theirs}, this run's "
                             f"({settings['preset']}) has {here.get(field)}")
     elif info.get("preset", settings["preset"]) != settings["preset"]:
         problems.append(f"it was trained on the {info['preset']!r} world, this run is "

@@ -108,6 +108,28 @@ def test_world_overrides_name_the_folder_reach_the_env_and_guard_the_teacher(tmp
     assert worlds[-1] == ToyWorld(shade=0.5)
 
 
+@dataclasses.dataclass(frozen=True)
+class ToyWorldLater(ToyWorld):
+    gloss: float = 0.0  # a field added after the teacher ran
+
+
+def test_a_teacher_recorded_before_a_world_field_existed_had_its_default(tmp_path):
+    def make_env(world, options):
+        return Toy(num_actions=world.num_actions, length=options["length"])
+
+    common = ["--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs"),
+              "--no-progress"]
+    before, _ = toy_spec(world_presets={"test": ToyWorld()}, make_env=make_env)
+    experiment.main(before, ["--routine", "grid_rl", *common])
+    after, _ = toy_spec(world_presets={"test": ToyWorldLater()}, make_env=make_env)
+    teacher = str(tmp_path / "runs/toy/test/len8/terminal/grid_rl/seed0")
+    with pytest.raises(SystemExit, match=r"its world has gloss=0.0, this run's \(test\) has 0.5"):
+        experiment.main(after, ["--routine", "student", "--world", "gloss=0.5", "--teacher",
+                                teacher, *common])
+    summary = experiment.main(after, ["--routine", "student", *common])
+    assert summary["routines"]["student"]["teacher"] == teacher
+
+
 def test_world_overrides_are_typed_sorted_and_name_the_path():
     spec = TASKS["pointnav"]
     settings = spec.settings("test", "terminal", world=["min_geodesic_ratio=0", "max_rooms=1"])

@@ -34,16 +34,19 @@ from g2p_jax.overrides import override_all
 PRIORS = {"uniform": (0.0, 0.0, 0.0, 0.0), "stop-3": (-3.0, 0.0, 0.0, 0.0)}
 
 
-def line_of_sight(nav: np.ndarray, start: np.ndarray, goal: np.ndarray, cell: float) -> np.ndarray:
+def line_of_sight(nav: np.ndarray, scene: np.ndarray, start: np.ndarray, goal: np.ndarray,
+                  cell: float) -> np.ndarray:
     """Whether the straight segment from each start to its goal crosses navigable cells only.
 
     Args:
-        nav: bool[N, N] navigable cells of the scene.
+        nav: bool[S, N, N] navigable cells of every scene.
+        scene: int[E] each episode's scene.
         start, goal: f[E, 2] metres.
         cell: cell size (m).
 
     Returns:
-        bool[E]; the segment is sampled every cell / 8 (a corner cut shorter than that is missed).
+        bool[E]; the segments are sampled every cell / 8 of the longest (a corner cut shorter
+        than that is missed).
     """
     start = np.asarray(start, np.float64)
     goal = np.asarray(goal, np.float64)
@@ -51,7 +54,7 @@ def line_of_sight(nav: np.ndarray, start: np.ndarray, goal: np.ndarray, cell: fl
     f = np.linspace(0.0, 1.0, int(np.ceil(8 * length / cell)) + 2)[None, :, None]
     ij = np.floor((start[:, None] + f * (goal - start)[:, None]) / cell).astype(np.int64)
     ij = np.clip(ij, 0, nav.shape[-1] - 1)
-    return nav[..., ij[..., 0], ij[..., 1]].all(axis=-1)
+    return nav[np.asarray(scene)[:, None], ij[..., 0], ij[..., 1]].all(axis=-1)
 
 
 def episode_shapes(env: PointNav, split: str = "train") -> dict[str, float]:
@@ -63,9 +66,8 @@ def episode_shapes(env: PointNav, split: str = "train") -> dict[str, float]:
     table = getattr(params, split)
     start, goal = np.asarray(table.start), np.asarray(table.goal)
     d0 = np.asarray(table.d0, np.float64)
-    nav = np.asarray(params.nav)[np.asarray(table.scene)]
-    sees = np.array([line_of_sight(n, s[None], g[None], env.cfg.cell_m)[0]
-                     for n, s, g in zip(nav, start, goal, strict=True)])
+    sees = line_of_sight(np.asarray(params.nav), np.asarray(table.scene), start, goal,
+                         env.cfg.cell_m)
     ratio = d0 / np.maximum(np.hypot(*(start - goal).T), 1e-6)
     return {"episodes": len(d0), "sees_goal": float(sees.mean()),
             "ratio_under_1.1": float(np.mean(ratio < 1.1)),

@@ -80,7 +80,8 @@ def test_line_of_sight_of_scripted_segments():
     goal = np.array([[4.5, 2.5], [4.5, 0.5], [4.5, 4.5], [2.5, 1.9], [2.5, 3.5]])
     # Through the block; along the bottom row; the diagonal through (2, 2); up to the block's
     # edge; a segment that enters (2, 2) at its lower left corner region.
-    sees = pointnav_explore.line_of_sight(nav, start, goal, 1.0)
+    sees = pointnav_explore.line_of_sight(nav[None], np.zeros(len(start), int), start, goal,
+                                          1.0)
     assert sees.tolist() == [False, True, False, True, False]
 
 

@@ -32,6 +32,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="default: every task with the scale")
     p.add_argument("--rewards", nargs="+", default=None,
                    help="reward structures (default: each task's all)")
+    p.add_argument("--routines", nargs="+", default=None,
+                   help="only these routines of each table (default: all), e.g. the experts "
+                   "first; a student's teacher must then be trained already")
     p.add_argument("--results", default="results")
     p.add_argument("--runs", default="runs")
     p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
@@ -58,6 +61,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         if reward not in known:
             p.error(f"--rewards {reward}: not a reward structure of the tasks "
                     f"({', '.join(sorted(known))})")
+    table = {r for name in (args.tasks or TASKS) for r in TASKS[name].table_routines}
+    for routine in args.routines or ():
+        if routine not in table:
+            p.error(f"--routines {routine}: not a table routine of the tasks "
+                    f"({', '.join(sorted(table))})")
     return args
 
 
@@ -73,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
                          only=args.tasks, rewards=args.rewards, time_limit=args.time_limit,
                          progress=not args.no_progress, dry_run=args.dry_run, command=command,
                          together={"auto": None, "yes": True, "no": False}[args.together],
-                         devices=args.devices)
+                         devices=args.devices, routines=args.routines)
     except RunError as err:
         raise SystemExit(f"error: {err}") from None
 

@@ -90,6 +90,11 @@ class Cell:
         return result_name(self.routine, seed, None)
 
 
+def _teacher_dir(cell: Cell, runs: str, seed: int) -> str:
+    """The run folder of the teacher that ``cell``'s run of ``seed`` learns from."""
+    return os.path.join(runs, cell.path, run_folder(cell.spec.teacher_routine, seed, None))
+
+
 def _run_args(settings: Mapping[str, Any], seed: int, devices: int = 1) -> argparse.Namespace:
     """The experiment options of a reproduction run: the scripts' defaults, with the
     settings' preset, this seed and ``devices`` splitting its environment batch."""
@@ -112,11 +117,11 @@ def group_mesh(group: Sequence[int], mesh: Mesh | None) -> Mesh | None:
 
 
 def make_plan(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int],
-              only: Sequence[str] | None = None, rewards: Sequence[str] | None = None
-              ) -> list[Cell]:
+              only: Sequence[str] | None = None, rewards: Sequence[str] | None = None,
+              routines: Sequence[str] | None = None) -> list[Cell]:
     """The cells of ``scale``: for every task (of ``only``, default all that declare the
     scale), variant and reward structure (of ``rewards``, default all), the task's table
-    routines, teachers first."""
+    routines (of ``routines``, default all), teachers first."""
     names = list(only) if only else [n for n, s in tasks.items() if scale in s.scales]
     cells = []
     for name in names:
@@ -130,7 +135,8 @@ def make_plan(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int],
                     continue
                 settings = {**variant, "reward": reward}
                 cells += [Cell(spec, settings, routine, tuple(seeds))
-                          for routine in spec.table_routines]
+                          for routine in spec.table_routines
+                          if not routines or routine in routines]
     return cells
 
 
@@ -309,7 +315,8 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
 def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], results: str,
               runs: str, only: Sequence[str] | None = None, rewards: Sequence[str] | None = None,
               time_limit: float | None = None, progress: bool = True, dry_run: bool = False,
-              command: str = "", together: bool | None = None, devices: int = 1) -> int:
+              command: str = "", together: bool | None = None, devices: int = 1,
+              routines: Sequence[str] | None = None) -> int:
     """Plans, checks, runs and tabulates ``scale`` (see the module docstring); returns the exit
     status: 0 when every run has finished, :data:`EXIT_TIME_LIMIT` when ``time_limit`` stopped
     it (the same command resumes).
@@ -319,7 +326,9 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
     ``seeds_together`` in
     ``results/predator_prey/before-reward-scale/cpu-1m/n3/sparse/expert.metrics.jsonl``
     against the single-seed runs). ``devices`` (0: all local ones): the seeds trained together
-    are split over them, or, one seed at a time, each run's environment batch."""
+    are split over them, or, one seed at a time, each run's environment batch. ``routines``:
+    only these of each table (a student whose teacher's cell is left out needs that teacher
+    trained already, checked before anything runs)."""
     if together is None:
         together = jax.default_backend() != "cpu"
     try:
@@ -329,7 +338,7 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
     spread = "" if mesh is None else f" over {mesh.shape[DATA]} devices"
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + time_limit
-    cells = make_plan(tasks, scale, seeds, only, rewards)
+    cells = make_plan(tasks, scale, seeds, only, rewards, routines)
     statuses = [{k: seed_status(c, k, results, runs) for k in c.seeds} for c in cells]
     estimates = [estimate_seconds(c, s, results) for c, s in zip(cells, statuses, strict=True)]
     print(f"plan: scale {scale}, seeds {list(seeds)} "
@@ -342,6 +351,13 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
         configs = {cell.routine: cell.config(cell.seeds[0])}
         check_plan(cell.spec, args, configs, os.path.join(results, cell.path),
                    os.path.join(runs, cell.path))
+    planned = {(c.path, c.routine) for c in cells}
+    for cell, status in zip(cells, statuses, strict=True):  # teachers no cell will train
+        if (cell.spec.routines[cell.routine].needs_policy_teacher
+                and (cell.path, cell.spec.teacher_routine) not in planned):
+            for k, s in status.items():
+                if not s.finished:
+                    check_teacher(cell.spec, cell.settings, _teacher_dir(cell, runs, k))
     if dry_run:
         return 0
     total = sum(len(c.seeds) for c in cells)
@@ -361,9 +377,7 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
             continue  # nothing to train, record or score: no env to build
         if cell.spec.routines[cell.routine].needs_policy_teacher:
             for k in pending:
-                teacher = os.path.join(runs, cell.path,
-                                       run_folder(cell.spec.teacher_routine, k, None))
-                check_teacher(cell.spec, cell.settings, teacher)
+                check_teacher(cell.spec, cell.settings, _teacher_dir(cell, runs, k))
         key = (cell.spec.name, json.dumps({k: v for k, v in cell.settings.items()
                                            if k != "reward"}, sort_keys=True))
         if key not in envs:

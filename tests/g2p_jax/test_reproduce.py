@@ -123,6 +123,28 @@ def test_a_run_of_another_config_is_refused_before_any_compute(tmp_path):
     assert not os.path.exists(os.path.join(runs, "toy/test/len8/terminal/grid_rl/seed0"))
 
 
+def test_routines_select_cells_and_a_missing_teacher_is_refused_first(tmp_path):
+    spec = _spec({"test": SCALE["test"][:1]})
+    results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
+    cells = make_plan({"toy": spec}, "test", (0, 1), routines=["student"])
+    assert [(c.path, c.routine) for c in cells] == [("toy/test/len8/terminal", "student")]
+    kw = dict(progress=False, command="reproduce test")
+    # The students alone, before their teachers ran: refused, nothing trained.
+    with pytest.raises(SystemExit, match=r"grid_rl/seed0: not a loadable policy"):
+        reproduce({"toy": spec}, "test", (0, 1), results, runs, routines=["student"], **kw)
+    assert not os.path.exists(runs)
+    # The teachers first, then the students from them.
+    assert reproduce({"toy": spec}, "test", (0, 1), results, runs, routines=["grid_rl"],
+                     **kw) == 0
+    summary = json.load(open(os.path.join(results, "toy/test/len8/terminal/summary.json")))
+    assert sorted(summary["routines"]) == ["grid_rl", "grid_rl.seed1"]
+    assert reproduce({"toy": spec}, "test", (0, 1), results, runs, routines=["student"],
+                     **kw) == 0
+    summary = json.load(open(os.path.join(results, "toy/test/len8/terminal/summary.json")))
+    assert sorted(summary["routines"]) == ["grid_rl", "grid_rl.seed1", "student",
+                                           "student.seed1"]
+
+
 def test_more_devices_than_there_are_are_refused_before_any_compute(tmp_path):
     spec = _spec({"test": SCALE["test"][:1]})
     results, runs = str(tmp_path / "results"), str(tmp_path / "runs")

@@ -10,15 +10,17 @@ student seeing its own view of the same states:
 - ``grid``: the expert's MLP on the full grid vector (what a perfect perception would reach);
 - ``grid-<mask>``: the same MLP with some entries of the vector zeroed (:data:`MASKS`: what one
   frame of pixels cannot show, such as velocities or the sticky-action state);
-- ``pixels-<S>-<widths>``: the task's CNN on an S x S image of the same state (``<W>x<H>``
-  where the task's frames are rectangular), with those conv widths.
+- ``pixels-<S>-<widths>[-<core>]``: the task's CNN on an S x S image of the same state
+  (``<W>x<H>`` where the task's frames are rectangular), with those conv widths, and no
+  recurrent core (or ``gru``/``lstm``: the training student's core, run from a zero carry).
 
-Every student is feed-forward: a single state is all it sees. For each it reports the held-out
-cross-entropy, its KL to the expert (cross-entropy less the expert's entropy), the agreement of
-the argmax actions, and the task's metrics of the fitted student on its fixed evaluation
-episodes (behaviour cloning: no DAgger, so this is a lower bound of what the distribution shift
-allows). The expert's own scores are the first row. Output: ``<out>/probe.json`` and
-``<out>/probe.md``.
+A single state is all a student sees, so a core adds only its gates: with one, the probe tells
+whether the recurrent architecture alone, on the same states and loss, slows the fit. For each
+it reports the held-out cross-entropy, its KL to the expert (cross-entropy less the expert's
+entropy), the agreement of the argmax actions, and the task's metrics of the fitted student on
+its fixed evaluation episodes (behaviour cloning: no DAgger, so this is a lower bound of what
+the distribution shift allows). The expert's own scores are the first row. Output:
+``<out>/probe.json`` and ``<out>/probe.md``.
 
     python experiments/student_probe.py predator_prey \\
         runs/predator_prey/cpu-1m/n6/shaped/expert/seed0 --option n=6 --reward shaped \\
@@ -50,6 +52,7 @@ from g2p_jax.distill import cross_entropy
 from g2p_jax.evaluate import make_evaluate, summarize
 from g2p_jax.experiment import device_name
 from g2p_jax.networks import (
+    CORES,
     NetConfig,
     check_image_size,
     init_params,
@@ -244,7 +247,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "(x the agents' rows)")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--students", nargs="+", default=None,
-                   help="grid, grid-<mask>, or pixels-<size>-<conv widths> (size S or WxH); "
+                   help="grid, grid-<mask>, or pixels-<size>-<conv widths>[-<core>] (size S or "
+                   "WxH; core none (default), gru or lstm); "
                    "default: grid, every mask, and the preset's frames at two conv widths")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
@@ -274,24 +278,26 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.parsed = []
     for name in args.students:
         if name == "grid" or (name.startswith("grid-") and name[5:] in MASKS[args.task]):
-            args.parsed.append((name, None, None))
-        elif name.startswith("pixels-") and name.count("-") == 2:
-            _, size, widths = name.split("-")
+            args.parsed.append((name, None, None, None))
+        elif name.startswith("pixels-") and name.count("-") in (2, 3):
+            _, size, widths, *core = name.split("-")
             dims = size.split("x")
             fields = SIZE_FIELDS[args.task]
             if len(dims) not in (1, len(fields)) or not all(
                     d.isdigit() for d in dims) or not all(
-                    w.isdigit() for w in widths.split(",")):
-                p.error(f"student {name!r}: expected pixels-<size>-<widths>, size "
-                        f"{'x'.join(['N'] * len(fields))} or N")
+                    w.isdigit() for w in widths.split(",")) or not set(core) <= set(CORES):
+                p.error(f"student {name!r}: expected pixels-<size>-<widths>[-<core>], size "
+                        f"{'x'.join(['N'] * len(fields))} or N, core one of "
+                        f"{', '.join(CORES)}")
             dims = dims * len(fields) if len(dims) == 1 else dims
             args.parsed.append((name, dict(zip(fields, map(int, dims),
                                                strict=True)),
-                                tuple(int(w) for w in widths.split(","))))
+                                tuple(int(w) for w in widths.split(",")),
+                                core[0] if core else "none"))
         else:
             p.error(f"unknown student {name!r}: grid, "
                     + ", ".join(f"grid-{m}" for m in MASKS[args.task])
-                    + " or pixels-<size>-<widths>")
+                    + " or pixels-<size>-<widths>[-<core>]")
     return args
 
 
@@ -314,13 +320,12 @@ def main(argv: list[str] | None = None) -> dict:
         return build(tuple(sorted((pixels or {}).items())))
 
     students = []
-    for name, pixels, widths in args.parsed:
+    for name, pixels, widths, core in args.parsed:
         if pixels is None:
             students.append(Student(name, name, {}, spec.net_config("grid", preset)))
         else:
-            # Feed-forward, whatever the preset's pixel core: the probe fits single states.
             net = dataclasses.replace(spec.net_config("pixels", preset), conv_widths=widths,
-                                      core="none")
+                                      core=core)
             students.append(Student(name, "pixels", pixels, net))
     for student in students:  # a frame too small for its CNN fails here, before any compute
         if student.view == "pixels":

@@ -86,6 +86,7 @@ def _pp_state(env):
 @pytest.mark.parametrize("argv, message", [
     (["football", "x", "--out", "o", "--students", "grid-nothing"], "unknown student"),
     (["football", "x", "--out", "o", "--students", "pixels-48x36x2-8,16"], "expected pixels"),
+    (["football", "x", "--out", "o", "--students", "pixels-48x36-8,16-rnn"], "core one of"),
     (["football", "x", "--out", "o", "--option", "n=6"], "not an option of football"),
     (["predator_prey", "x", "--out", "o", "--option", "n"], "expected NAME=VALUE"),
     (["football", "x", "--out", "o", "--reward", "sparse"], "not a reward structure"),
@@ -99,12 +100,12 @@ def test_bad_arguments_are_refused(argv, message, capsys):
 
 def test_students_parse_to_views_and_pixel_fields():
     args = student_probe.parse_args(["football", "x", "--out", "o", "--students", "grid-frame",
-                                     "pixels-96x72-8,16,16", "pixels-64-4,8,8"])
-    assert args.parsed == [("grid-frame", None, None),
+                                     "pixels-96x72-8,16,16", "pixels-64-4,8,8-gru"])
+    assert args.parsed == [("grid-frame", None, None, None),
                            ("pixels-96x72-8,16,16", {"image_width": 96, "image_height": 72},
-                            (8, 16, 16)),
-                           ("pixels-64-4,8,8", {"image_width": 64, "image_height": 64},
-                            (4, 8, 8))]
+                            (8, 16, 16), "none"),
+                           ("pixels-64-4,8,8-gru", {"image_width": 64, "image_height": 64},
+                            (4, 8, 8), "gru")]
     default = student_probe.parse_args(["predator_prey", "x", "--out", "o", "--option", "n=6"])
     assert default.options == {"n": 6}
     assert default.students[:2] == ["grid", "grid-noveloc"]

@@ -96,6 +96,10 @@ class NetConfig:
         cell_embedding: > 0: the image is a grid of binary cell vectors (``[N, H, W, C]``),
             each cell embedded as the mean of the embeddings (``C x cell_embedding``) of its
             set channels before the convs (cordial-sync's grid agents); 0: the image as it is.
+        feature_norm: a LayerNorm over the encoder's features before the core. Small frames
+            of a mostly static scene give features that barely vary across states at
+            initialisation; normalised, the state-dependent part reaches the core and heads
+            at unit scale (see results/predator_prey/README.md, the student plateau).
     """
 
     encoder: str
@@ -118,6 +122,7 @@ class NetConfig:
     comm_symbols: int = 2
     comm_size: int = 16
     cell_embedding: int = 0
+    feature_norm: bool = False
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -484,6 +489,8 @@ class _Trunk(nn.Module):
             self.mlp = MLPEncoder(cfg.mlp_layers, COMPUTE_DTYPES[cfg.compute_dtype])
         if cfg.cell_embedding:
             self.cell_embed = CellEmbedding(cfg.cell_embedding)
+        if cfg.feature_norm:
+            self.feature_ln = nn.LayerNorm()
         if cfg.core == "gru":
             self.gru = nn.GRUCell(cfg.hidden_size)
         elif cfg.core == "lstm":
@@ -504,7 +511,7 @@ class _Trunk(nn.Module):
         x = jnp.concatenate(parts, axis=-1)
         if ENCODERS[cfg.encoder] is None:
             x = self.mlp(x)
-        return x
+        return self.feature_ln(x) if cfg.feature_norm else x
 
     def core(self, x: jax.Array, carry: Carry, start: jax.Array) -> tuple[Carry, jax.Array]:
         if self.config.core == "none":

@@ -1,3 +1,5 @@
+import dataclasses
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -150,3 +152,24 @@ def test_bfloat16_compute_shares_params_and_stays_close_to_float32():
     assert not np.array_equal(np.asarray(v16), np.asarray(v32))
     with pytest.raises(ValueError, match="compute_dtype"):
         NetConfig(encoder="mlp", num_actions=2, compute_dtype="float16")
+
+
+def test_feature_norm_gives_each_row_zero_mean_and_unit_variance():
+    base = NetConfig(encoder="simple_cnn", num_actions=4, image_key="img", polar_keys=("goal",),
+                     hidden_size=8, feature_size=32)
+    spec = {"img": jax.ShapeDtypeStruct((1, 64, 64, 3), jnp.uint8),
+            "goal": jax.ShapeDtypeStruct((1, 2), jnp.float32)}
+    obs = {"img": jax.random.randint(jax.random.PRNGKey(1), (6, 64, 64, 3), 0, 256
+                                     ).astype(jnp.uint8),
+           "goal": jnp.ones((6, 2))}
+    plain = ActorCritic(base)
+    normed = ActorCritic(dataclasses.replace(base, feature_norm=True))
+    p_plain = init_params(plain, jax.random.PRNGKey(0), spec)
+    p_norm = init_params(normed, jax.random.PRNGKey(0), spec)
+    # The same encoder parameters, plus the norm's scale and bias (ones and zeros at init).
+    assert set(p_norm["params"]) == set(p_plain["params"]) | {"feature_ln"}
+    x = np.asarray(plain.apply(p_plain, obs, method=plain.encode))
+    y = np.asarray(normed.apply(p_norm, obs, method=normed.encode))
+    expect = (x - x.mean(-1, keepdims=True)) / np.sqrt(x.var(-1, keepdims=True) + 1e-6)
+    np.testing.assert_allclose(y, expect, rtol=1e-4, atol=1e-4)
+    assert NetConfig.from_dict(base.to_dict()).feature_norm is False  # older configs: off

@@ -46,6 +46,11 @@ class TrainPreset:
     # The pixel models' core: "none" (the paper's feed-forward CNN) or "gru" of hidden_size.
     pixel_core: str = "none"
     hidden_size: int = 128
+    # A LayerNorm over the pixel models' CNN features (NetConfig.feature_norm). With the GRU,
+    # the 32x32 frames' features barely vary across states at initialisation and a student
+    # can sit on the imitation loss's starting plateau for its whole budget
+    # (results/predator_prey/README.md#the-student-plateau).
+    pixel_feature_norm: bool = False
     eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
 
 
@@ -58,11 +63,13 @@ TRAIN_PRESETS = {
     # which a recurrent student needs (results/predator_prey/README.md#a-recurrent-student).
     "cpu": TrainPreset(steps=300_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
                        conv_widths=(8, 16, 16), num_minibatches=2, il_epochs=4,
-                       il_minibatches=4, pixel_core="gru", eval_fracs=(0.1, 0.5, 1.0)),
+                       il_minibatches=4, pixel_core="gru", pixel_feature_norm=True,
+                       eval_fracs=(0.1, 0.5, 1.0)),
     # The cpu preset with the pixel routines at 1M steps (about 3.3x).
     "cpu-1m": TrainPreset(steps=1_000_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
                           conv_widths=(8, 16, 16), num_minibatches=2, il_epochs=4,
-                          il_minibatches=4, pixel_core="gru", eval_fracs=(0.1, 0.5, 1.0)),
+                          il_minibatches=4, pixel_core="gru", pixel_feature_norm=True,
+                          eval_fracs=(0.1, 0.5, 1.0)),
     # The paper's: 84x84, Nature-style CNN 32-64-64 (k4 s2), 3M steps.
     "paper": TrainPreset(steps=3_000_000, expert_steps=3_000_000, num_envs=512, rollout_len=50,
                          conv_widths=None),
@@ -87,13 +94,14 @@ ROUTINES = dict(PAPER_ROUTINES)
 def net_config(view: str, preset: TrainPreset) -> NetConfig:
     """The paper's models: an MLP on the grid vector, the Nature-style CNN (k4 s2 convs,
     linear 256) on pixels, feed-forward or with the preset's recurrent core after the CNN
-    (``preset.pixel_core``); shared by all predators over the agent axis."""
+    (``preset.pixel_core``, with ``preset.pixel_feature_norm``'s LayerNorm between); shared by
+    all predators over the agent axis."""
     if view == "grid":
         return NetConfig(encoder="mlp", num_actions=5, vector_keys=("vec",),
                          mlp_layers=preset.mlp_layers, core="none")
     return NetConfig(encoder="nature_cnn_k4", num_actions=5, image_key="rgb",
                      conv_widths=preset.conv_widths, feature_size=preset.feature_size,
-                     core=preset.pixel_core,
+                     core=preset.pixel_core, feature_norm=preset.pixel_feature_norm,
                      # (a feed-forward model's config keeps NetConfig's unused default)
                      **({} if preset.pixel_core == "none" else {"hidden_size": preset.hidden_size}))
 

@@ -67,3 +67,15 @@ def test_bad_arguments_are_refused(tmp_path, capsys):
         predator_prey.main(["--routine", "gridtopix", "--runs", str(tmp_path / "runs"),
                             "--results", str(tmp_path / "results")])
     assert not (tmp_path / "results").exists()
+
+
+def test_cpu_pixel_models_normalise_their_features_and_the_paper_models_do_not():
+    from g2p_tasks import TASKS
+
+    spec = TASKS["predator_prey"]
+    for preset, normed in (("cpu", True), ("cpu-1m", True), ("paper", False)):
+        cfg = spec.config(preset, "gridtopix")
+        assert cfg.net.feature_norm is normed, preset
+        assert cfg.net.core == ("gru" if normed else "none")
+        # The grid expert, the students' teacher, is the same model either way.
+        assert spec.config(preset, "expert").net.feature_norm is False

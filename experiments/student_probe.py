@@ -218,7 +218,7 @@ def fit(student: Student, make: Callable, structure, split: str, metric_keys: li
                                      split=split))
     scores = summarize(evaluate(params, env_params, eval_key))
     return {"name": student.name, "view": student.view, "pixels": student.pixels,
-            "curve": curve, "fit_seconds": fit_seconds,
+            "net": student.net.to_dict(), "curve": curve, "fit_seconds": fit_seconds,
             "eval": {k: scores[k] for k in metric_keys}}
 
 
@@ -250,6 +250,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="grid, grid-<mask>, or pixels-<size>-<conv widths>[-<core>] (size S or "
                    "WxH; core none (default), gru or lstm); "
                    "default: grid, every mask, and the preset's frames at two conv widths")
+    p.add_argument("--feature-norm", default="preset", choices=("preset", "on", "off"),
+                   help="the pixel students' LayerNorm over their CNN features (NetConfig."
+                   "feature_norm): as the preset's pixel model has it, or on, or off")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     spec = TASKS[args.task]
@@ -324,8 +327,9 @@ def main(argv: list[str] | None = None) -> dict:
         if pixels is None:
             students.append(Student(name, name, {}, spec.net_config("grid", preset)))
         else:
-            net = dataclasses.replace(spec.net_config("pixels", preset), conv_widths=widths,
-                                      core=core)
+            net = spec.net_config("pixels", preset)
+            norm = {"preset": net.feature_norm, "on": True, "off": False}[args.feature_norm]
+            net = dataclasses.replace(net, conv_widths=widths, core=core, feature_norm=norm)
             students.append(Student(name, "pixels", pixels, net))
     for student in students:  # a frame too small for its CNN fails here, before any compute
         if student.view == "pixels":
@@ -375,9 +379,13 @@ def main(argv: list[str] | None = None) -> dict:
         json.dump(out, f, indent=1)
     opts = "".join(f", {k} = {v}" for k, v in args.options.items())
     labels = [f"{m.label or m.name} ({spec.eval_split})" for m in metrics]
+    norms = {s.net.feature_norm for s in students if s.view == "pixels"}
+    normed = ("normalised (LayerNorm)" if norms == {True} else "not normalised"
+              if norms == {False} else "-")
     lines = [f"Student probe: {args.task}{opts}, preset {args.preset}, {args.reward} reward, "
              f"{out['device']}; {out['train_states']} training states, {out['test_states']} "
-             f"held out, {args.updates} updates of {args.batch_states} states.", "",
+             f"held out, {args.updates} updates of {args.batch_states} states; the pixel "
+             f"students' features {normed}.", "",
              f"`{out['command']}`", "",
              "| student | held-out CE | KL to expert | agreement | " + " | ".join(labels)
              + " | fit time |", "|---" * (5 + len(labels)) + "|",

@@ -109,3 +109,26 @@ def test_students_parse_to_views_and_pixel_fields():
     default = student_probe.parse_args(["predator_prey", "x", "--out", "o", "--option", "n=6"])
     assert default.options == {"n": 6}
     assert default.students[:2] == ["grid", "grid-noveloc"]
+
+
+@pytest.mark.slow  # a predator-prey expert to probe, then two students fitted
+def test_the_probe_runs_end_to_end_on_a_tiny_expert(tmp_path):
+    import predator_prey
+
+    results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
+    predator_prey.main(["--preset", "test", "--routine", "expert", "--results", results,
+                        "--runs", runs, "--no-progress"])
+    expert = os.path.join(runs, "predator_prey/test/n3/shaped/expert/seed0")
+    out = student_probe.main(["predator_prey", expert, "--preset", "test", "--out",
+                              str(tmp_path / "probe"), "--envs", "4", "--steps", "8",
+                              "--updates", "4", "--batch-states", "8", "--feature-norm", "on",
+                              "--students", "grid", "pixels-32-8,8,8-gru"])
+    assert (out["train_states"], out["test_states"]) == (32, 8)
+    grid, pixels = out["students"]
+    assert pixels["net"]["core"] == "gru" and pixels["net"]["feature_norm"] is True
+    assert grid["net"]["encoder"] == "mlp"
+    assert [c["update"] for c in pixels["curve"]] == [1, 2, 3, 4]
+    assert set(pixels["eval"]) == {m.key for m in student_probe.TASKS["predator_prey"].metrics}
+    table = open(tmp_path / "probe" / "probe.md").read()
+    assert "the pixel students' features normalised (LayerNorm)" in table
+    assert table.count("\n| pixels-32-8,8,8-gru |") == 1

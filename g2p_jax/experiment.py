@@ -26,7 +26,7 @@ import jax
 from jax.sharding import Mesh
 
 from g2p_envs.core import Env, wrap_for_training
-from g2p_jax.checkpoint import aside_path, latest_step, load_policy
+from g2p_jax.checkpoint import aside_path, export_policy, latest_step, load_policy
 from g2p_jax.errors import EXIT_TIME_LIMIT, RunError
 from g2p_jax.evaluate import (
     make_evaluate_actor,
@@ -221,20 +221,40 @@ def budget_arg(spec: TaskSpec, args: argparse.Namespace, name: str) -> int | Non
     return args.steps
 
 
-def teacher_dir(spec: TaskSpec, args: argparse.Namespace, runs_dir: str) -> str:
+def policy_export_dir(results_dir: str, result: str) -> str:
+    """Where a finished teacher run recorded as ``result`` keeps its exported policy, beside
+    its metrics in ``results_dir``: ``<result>.policy/`` (a checkpoint that loads as a
+    teacher, without the train state)."""
+    return os.path.join(results_dir, f"{result}.policy")
+
+
+def teacher_dir(spec: TaskSpec, args: argparse.Namespace, runs_dir: str,
+                results_dir: str | None = None) -> str:
     """Where the policy teacher of a run is read: ``--teacher``, else the run of the task's
-    teacher routine with this run's seed and ``--steps``."""
-    return args.teacher or os.path.join(runs_dir, run_folder(
-        spec.teacher_routine, args.seed, budget_arg(spec, args, spec.teacher_routine)))
+    teacher routine with this run's seed and ``--steps`` below ``runs_dir``, or, when that run
+    is not there (a fresh clone), the policy it exported into ``results_dir``
+    (:func:`policy_export_dir`) if there is one."""
+    if args.teacher:
+        return args.teacher
+    budget = budget_arg(spec, args, spec.teacher_routine)
+    path = os.path.join(runs_dir, run_folder(spec.teacher_routine, args.seed, budget))
+    if results_dir is not None and not os.path.exists(path):
+        exported = policy_export_dir(results_dir,
+                                     result_name(spec.teacher_routine, args.seed, budget))
+        if os.path.isdir(exported):
+            return exported
+    return path
 
 
 def prepare_run(spec: TaskSpec, name: str, runs_dir: str, args: argparse.Namespace,
-                env: Env, joint: bool = False) -> tuple[str, Teacher | None, str | None]:
+                env: Env, joint: bool = False, results_dir: str | None = None
+                ) -> tuple[str, Teacher | None, str | None]:
     """``(run_dir, teacher, teacher_path)`` of the run of ``spec``'s routine ``name``: the run
     directory (:func:`run_folder` below ``runs_dir``; removed under ``--fresh``, and nothing
     else is) and, for a routine that imitates, its teacher: the env's oracle (over joint
     actions when the student's policy is ``joint``), or the policy of :func:`teacher_dir`,
-    with a clear exit when there is none yet."""
+    with a clear exit when there is none yet (``results_dir``: where to look for an exported
+    teacher, see :func:`teacher_dir`)."""
     routine = spec.routines[name]
     run_dir = os.path.join(runs_dir, run_folder(name, args.seed, budget_arg(spec, args, name)))
     if args.fresh and os.path.isdir(run_dir):
@@ -243,7 +263,7 @@ def prepare_run(spec: TaskSpec, name: str, runs_dir: str, args: argparse.Namespa
         return run_dir, None, None
     if routine.teacher == "oracle":
         return run_dir, oracle_teacher(env, joint=joint), None
-    teacher_path = teacher_dir(spec, args, runs_dir)
+    teacher_path = teacher_dir(spec, args, runs_dir, results_dir)
     if not os.path.exists(teacher_path):
         raise SystemExit(f"{name} needs a teacher: run --routine {spec.teacher_routine} "
                          "first or pass --teacher PATH")
@@ -318,6 +338,7 @@ def run_and_record(
     time_limit_s: float | None = None,
     name: str | None = None,
     progress_metrics: Sequence[str] = (),
+    export: bool = False,
 ) -> dict | None:
     """Train ``cfg`` (resuming from ``run_dir``), then write into ``results_dir``, under the
     run's ``name`` (default: ``cfg.routine``; a task's routine name, e.g. PointNav's
@@ -330,7 +351,8 @@ def run_and_record(
     :func:`g2p_jax.plots.plot_learning_curves`, which draws nothing without them).
     ``wall_seconds`` is the time of every chunk and evaluation, summed over all the calls that
     trained the run (compiles included). ``progress_metrics``: the evaluation metric keys the
-    progress bar shows.
+    progress bar shows. ``export``: the run is a teacher (its task's teacher routine), whose
+    policy a finished run also writes to ``<name>.policy/`` (:func:`policy_export_dir`).
 
     Returns the evaluations, or ``None`` when ``time_limit_s`` stopped the run before its end
     (then nothing is written but the metrics; the same call later resumes it)."""
@@ -342,7 +364,7 @@ def run_and_record(
     return record_run(cfg, evals, summary, results_dir, run_dir, command, metrics,
                       teacher_path=teacher_path, devices=1 if mesh is None else mesh.size,
                       table=table, title=title, plot=plot, name=name,
-                      call_seconds=time.perf_counter() - t_run)
+                      call_seconds=time.perf_counter() - t_run, export=export)
 
 
 def record_run(
@@ -360,6 +382,7 @@ def record_run(
     plot: dict | None = None,
     name: str | None = None,
     call_seconds: float | None = None,
+    export: bool = False,
 ) -> dict | None:
     """The recording half of :func:`run_and_record`, for a run that :func:`g2p_jax.runner.run`
     (or :func:`g2p_jax.runner.run_seeds`) left in ``run_dir`` with evaluations ``evals``:
@@ -388,6 +411,11 @@ def record_run(
         "teacher": teacher_path,
         "seed": cfg.seed,
     }
+    if export:  # a teacher that a clone without this run's checkpoints can still learn from
+        out = policy_export_dir(results_dir, routine)
+        if os.path.isdir(out):
+            shutil.rmtree(out)
+        export_policy(run_dir, out)
     _merge_from_disk(summary, os.path.join(results_dir, "summary.json"), keep=routine)
     write_json_atomic(os.path.join(results_dir, "summary.json"), summary)
     if table is not None:
@@ -642,7 +670,7 @@ def _main(spec: TaskSpec, argv: list[str] | None) -> dict:
         trained_here = spec.teacher_routine in names[:i]
         if not spec.routines[name].needs_policy_teacher or (trained_here and not args.teacher):
             continue
-        teacher_path = teacher_dir(spec, args, runs_dir)
+        teacher_path = teacher_dir(spec, args, runs_dir, results_dir)
         if not os.path.exists(teacher_path):
             raise SystemExit(f"{name} needs a teacher: run --routine {spec.teacher_routine} "
                              "first or pass --teacher PATH")
@@ -668,7 +696,8 @@ def _main(spec: TaskSpec, argv: list[str] | None) -> dict:
         if out_of_time(deadline, name):
             raise SystemExit(EXIT_TIME_LIMIT)
         run_dir, teacher, teacher_path = prepare_run(spec, name, runs_dir, args, env,
-                                                     joint=configs[name].net.joint)
+                                                     joint=configs[name].net.joint,
+                                                     results_dir=results_dir)
         done = run_and_record(configs[name], env, task.default_params, summary, results_dir,
                               run_dir, command, metrics={m.name: m.key for m in spec.metrics},
                               teacher=teacher, teacher_path=teacher_path, run_info=run_info,
@@ -676,7 +705,8 @@ def _main(spec: TaskSpec, argv: list[str] | None) -> dict:
                               table=lambda s: summary_table(spec, s, settings), title=title,
                               plot=plot, time_limit_s=time_left(deadline),
                               name=result_name(name, args.seed, budget_arg(spec, args, name)),
-                              progress_metrics=plot["metrics"])
+                              progress_metrics=plot["metrics"],
+                              export=name == spec.teacher_routine)
         if done is None:  # out of time: the same command resumes here
             raise SystemExit(EXIT_TIME_LIMIT)
     return summary

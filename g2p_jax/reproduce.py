@@ -48,6 +48,7 @@ from g2p_jax.experiment import (
     run_folder,
     run_info_of,
     summary_table,
+    teacher_dir,
     time_left,
     write_json_atomic,
 )
@@ -90,9 +91,11 @@ class Cell:
         return result_name(self.routine, seed, None)
 
 
-def _teacher_dir(cell: Cell, runs: str, seed: int) -> str:
-    """The run folder of the teacher that ``cell``'s run of ``seed`` learns from."""
-    return os.path.join(runs, cell.path, run_folder(cell.spec.teacher_routine, seed, None))
+def _teacher_dir(cell: Cell, runs: str, results: str, seed: int) -> str:
+    """Where the teacher that ``cell``'s run of ``seed`` learns from is read (its run folder,
+    or the policy it exported into the results, as :func:`teacher_dir` finds it)."""
+    return teacher_dir(cell.spec, _run_args(cell.settings, seed), os.path.join(runs, cell.path),
+                       os.path.join(results, cell.path))
 
 
 def _run_args(settings: Mapping[str, Any], seed: int, devices: int = 1) -> argparse.Namespace:
@@ -274,6 +277,7 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
     metrics = {m.name: m.key for m in spec.metrics}
     plot, title = plot_options(spec), spec.title.format(**settings)
     info = run_info_of(spec, settings)
+    teacher = cell.routine == spec.teacher_routine  # its policy is exported beside its metrics
     summary_path = os.path.join(results_dir, "summary.json")
     stored = read_summary(summary_path) or {"routines": {}}
     if spec.references and set(stored.get("references", {})) != set(spec.references):
@@ -283,7 +287,8 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
     for group in seed_groups(status, together):
         configs = [cell.config(k) for k in group]
         prepared = [prepare_run(spec, cell.routine, runs_dir, _run_args(settings, k), env,
-                                joint=configs[0].net.joint) for k in group]
+                                joint=configs[0].net.joint, results_dir=results_dir)
+                    for k in group]
         evals = run_seeds(configs, env, task.default_params, [p[0] for p in prepared],
                           mesh=group_mesh(group, mesh) if together else mesh,
                           teachers=[p[1] for p in prepared],
@@ -295,7 +300,7 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
             done = record_run(cfg, ev, load_summary(results_dir, command), results_dir,
                               run_dir, command, metrics, teacher_path=teacher_path,
                               table=lambda s: summary_table(spec, s, settings), title=title,
-                              plot=plot, name=cell.name(seed))
+                              plot=plot, name=cell.name(seed), export=teacher)
             if done is None:
                 return False
     for seed, s in status.items():  # finished earlier but never recorded (e.g. a crash)
@@ -308,7 +313,7 @@ def run_cell(cell: Cell, results: str, runs: str, env: Any, task: Any,
             record_run(cfg, ev, load_summary(results_dir, command), results_dir, run_dir,
                        command, metrics, teacher_path=teacher_path,
                        table=lambda s: summary_table(spec, s, settings), title=title,
-                       plot=plot, name=cell.name(seed))
+                       plot=plot, name=cell.name(seed), export=teacher)
     return True
 
 
@@ -357,7 +362,7 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
                 and (cell.path, cell.spec.teacher_routine) not in planned):
             for k, s in status.items():
                 if not s.finished:
-                    check_teacher(cell.spec, cell.settings, _teacher_dir(cell, runs, k))
+                    check_teacher(cell.spec, cell.settings, _teacher_dir(cell, runs, results, k))
     if dry_run:
         return 0
     total = sum(len(c.seeds) for c in cells)
@@ -377,7 +382,7 @@ def reproduce(tasks: Mapping[str, TaskSpec], scale: str, seeds: Sequence[int], r
             continue  # nothing to train, record or score: no env to build
         if cell.spec.routines[cell.routine].needs_policy_teacher:
             for k in pending:
-                check_teacher(cell.spec, cell.settings, _teacher_dir(cell, runs, k))
+                check_teacher(cell.spec, cell.settings, _teacher_dir(cell, runs, results, k))
         key = (cell.spec.name, json.dumps({k: v for k, v in cell.settings.items()
                                            if k != "reward"}, sort_keys=True))
         if key not in envs:

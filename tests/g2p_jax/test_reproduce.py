@@ -5,6 +5,7 @@ any compute, and TABLES.md's means and 95% intervals checked against an independ
 
 import json
 import os
+import shutil
 
 import pytest
 import scipy.stats
@@ -138,11 +139,19 @@ def test_routines_select_cells_and_a_missing_teacher_is_refused_first(tmp_path):
                      **kw) == 0
     summary = json.load(open(os.path.join(results, "toy/test/len8/terminal/summary.json")))
     assert sorted(summary["routines"]) == ["grid_rl", "grid_rl.seed1"]
+    # The teachers' checkpoints gone (a fresh clone): the students learn from the policies the
+    # teachers exported beside their metrics.
+    shutil.rmtree(os.path.join(runs, "toy/test/len8/terminal/grid_rl"))
     assert reproduce({"toy": spec}, "test", (0, 1), results, runs, routines=["student"],
                      **kw) == 0
     summary = json.load(open(os.path.join(results, "toy/test/len8/terminal/summary.json")))
     assert sorted(summary["routines"]) == ["grid_rl", "grid_rl.seed1", "student",
                                            "student.seed1"]
+    out = os.path.join(results, "toy/test/len8/terminal")
+    assert summary["routines"]["student"]["teacher"] == os.path.join(out, "grid_rl.policy")
+    assert summary["routines"]["student.seed1"]["teacher"] == os.path.join(
+        out, "grid_rl.seed1.policy")
+    assert not os.path.exists(os.path.join(out, "student.policy"))  # students export nothing
 
 
 def test_more_devices_than_there_are_are_refused_before_any_compute(tmp_path):

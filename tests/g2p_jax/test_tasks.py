@@ -6,12 +6,16 @@ before anything is computed."""
 import dataclasses
 import json
 import os
+import shutil
 
+import jax
+import numpy as np
 import pytest
 from toy_env import Toy
 from toy_task import TOY_ROUTINES, toy_spec, toy_train_config
 
 from g2p_jax import experiment
+from g2p_jax.checkpoint import load_policy
 from g2p_jax.tasks import Metric, PaperNumbers, RoutineSpec, TaskOption, check_task
 from g2p_tasks import TASKS
 
@@ -52,6 +56,29 @@ def test_a_toy_spec_runs_every_routine_through_the_shared_main(tmp_path):
         f" | {student['@100%']['right_at_end']:.3f} | 0.00M |")
     assert rows["student"].endswith("| 12.5 / n/a |") and rows["grid_rl"].endswith("| - |")
     assert (out / "learning_curves.png").stat().st_size > 10_000
+
+
+def test_a_finished_teacher_exports_its_policy_and_a_clone_without_its_run_learns_from_it(
+        tmp_path):
+    spec, _ = toy_spec()
+    results, runs = tmp_path / "results", tmp_path / "runs"
+    common = ["--results", str(results), "--runs", str(runs), "--no-progress"]
+    out, run = results / "toy/test/len8/terminal", runs / "toy/test/len8/terminal/grid_rl/seed0"
+    experiment.main(spec, ["--routine", "grid_rl", *common])
+    exported, trained = load_policy(str(out / "grid_rl.policy")), load_policy(str(run))
+    assert exported.config == trained.config
+    assert jax.tree.all(jax.tree.map(np.array_equal, exported.params, trained.params))
+    assert sorted(os.listdir(out / "grid_rl.policy/checkpoints")) == [str(spec.config(
+        "test", "grid_rl").num_chunks)]  # the last checkpoint alone, without the train state
+    # Without the teacher's run the export teaches, and the summary names it.
+    shutil.rmtree(runs)
+    summary = experiment.main(spec, ["--routine", "student", *common])
+    assert summary["routines"]["student"]["teacher"] == str(out / "grid_rl.policy")
+    assert not (out / "student.policy").exists()
+    # A run of the teacher's routine that finishes again replaces the export.
+    before = os.path.getmtime(out / "grid_rl.policy")
+    experiment.main(spec, ["--routine", "grid_rl", "--fresh", *common])
+    assert os.path.getmtime(out / "grid_rl.policy") > before
 
 
 def test_bad_arguments_fail_before_the_env_is_built(tmp_path):

@@ -40,6 +40,7 @@ from g2p_jax.experiment import (
     paper_cells,
     paper_headings,
     plot_options,
+    policy_export_dir,
     prepare_run,
     read_summary,
     record_run,
@@ -158,9 +159,33 @@ class SeedStatus:
         return self.chunk == self.chunks
 
 
+def _finished_in_results(cell: Cell, seed: int, results: str, cfg: TrainConfig
+                         ) -> float | None:
+    """The seconds of ``cell``'s run of ``seed`` when the results hold it finished with the
+    plan's config ``cfg`` (its metrics reach the last chunk, its recorded config is ``cfg``)
+    and, for a teacher, with its exported policy, so that a clone without the run's
+    checkpoints need not train it again; None otherwise."""
+    where, name = os.path.join(results, cell.path), cell.name(seed)
+    try:
+        with open(os.path.join(where, f"{name}.config.json")) as f:
+            stored = normalized_config(TrainConfig.from_dict(json.load(f)["train"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if config_differences(stored, normalized_config(cfg)):
+        return None
+    if (cell.routine == cell.spec.teacher_routine
+            and not os.path.isdir(policy_export_dir(where, name))):
+        return None  # its students would have nothing to learn from
+    records = read_jsonl(os.path.join(where, f"{name}.metrics.jsonl"))
+    if not any(r["kind"] == "train" and r["chunk"] == cfg.num_chunks - 1 for r in records):
+        return None
+    return sum(r["seconds"] for r in records)
+
+
 def seed_status(cell: Cell, seed: int, results: str, runs: str) -> SeedStatus:
     """The status of ``cell``'s run of ``seed``; raises :class:`RunError` naming the first
-    differing field when its run folder holds a run of another config."""
+    differing field when its run folder holds a run of another config. Without a run folder,
+    a run that the results hold finished (:func:`_finished_in_results`) is finished."""
     cfg = cell.config(seed)
     ckpt = os.path.join(cell.run_dir(runs, seed), "checkpoints")
     summary = read_summary(os.path.join(results, cell.path, "summary.json")) or {"routines": {}}
@@ -174,6 +199,10 @@ def seed_status(cell: Cell, seed: int, results: str, runs: str) -> SeedStatus:
             raise RunError(f"{cell.run_dir(runs, seed)} holds a run of another config than the "
                            f"plan's ({'; '.join(differ[:3])}); move it away or give other "
                            "--runs")
+    elif entry is not None:
+        seconds = _finished_in_results(cell, seed, results, cfg)
+        if seconds is not None:
+            return SeedStatus(cfg.num_chunks, cfg.num_chunks, True, seconds)
     run_metrics = os.path.join(cell.run_dir(runs, seed), "metrics.jsonl")
     records = read_jsonl(run_metrics)
     seconds = sum(r["seconds"] for r in records if r["chunk"] < step)

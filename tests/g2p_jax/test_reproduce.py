@@ -111,6 +111,22 @@ def test_reproduce_trains_seeds_together_resumes_and_tabulates(tmp_path, capsys)
     assert reproduce({"toy": spec}, "test", (0, 1), results, runs, **kw) == 0
     assert "4 runs, 4 finished" in capsys.readouterr().err
     assert os.path.getmtime(os.path.join(out, "student.metrics.jsonl")) == mtime
+    # A clone of the results without the runs: finished from what the results hold...
+    shutil.rmtree(runs)
+    assert reproduce({"toy": spec}, "test", (0, 1), results, runs, **kw) == 0
+    assert "4 runs, 4 finished" in capsys.readouterr().err
+    assert os.path.getmtime(os.path.join(out, "student.metrics.jsonl")) == mtime
+    assert not os.path.exists(runs)
+    # ...but a teacher without its exported policy trains again (its students need one), to
+    # the same numbers, and its students, already recorded, do not.
+    shutil.rmtree(os.path.join(out, "grid_rl.seed1.policy"))
+    assert reproduce({"toy": spec}, "test", (0, 1), results, runs, **kw) == 0
+    assert "4 runs, 3 finished" in capsys.readouterr().err
+    assert os.path.isdir(os.path.join(out, "grid_rl.seed1.policy"))
+    assert sorted(os.listdir(os.path.join(runs, "toy/test/len8/terminal"))) == ["grid_rl"]
+    again = json.load(open(os.path.join(out, "summary.json")))["routines"]
+    assert again["grid_rl.seed1"]["evals"] == summary["routines"]["grid_rl.seed1"]["evals"]
+    assert os.path.getmtime(os.path.join(out, "student.metrics.jsonl")) == mtime
 
 
 def test_a_run_of_another_config_is_refused_before_any_compute(tmp_path):

@@ -19,7 +19,8 @@ away from moving it.
 
     python experiments/furnmove_fixed_policies.py --preset cpu --out results/furnmove/fixed-policies
 
-Writes ``<out>/<preset>.json`` and ``<out>/<preset>.md``.
+Writes ``<out>/<preset>.json`` and ``<out>/<preset>.md`` (``<preset>-world-<overrides>`` with
+``--world FIELD=VALUE``).
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from g2p_envs.furnmove import PRESETS, REWARD_STRUCTURES, FurnMove
 from g2p_envs.furnmove import env as fm
 from g2p_jax.evaluate import coordination_actor, make_evaluate_actor, summarize
 from g2p_jax.experiment import device_name
+from g2p_jax.overrides import override_all
 
 
 def _share(mask: jax.Array) -> jax.Array:
@@ -109,23 +111,32 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--split", default="val", choices=("val", "test"))
     p.add_argument("--out", default="results/furnmove/fixed-policies")
     p.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES)
+    p.add_argument("--world", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a field of the preset's world, e.g. room_cells=9,10 "
+                   "(repeatable); the files are named <preset>-world-<overrides>")
     args = p.parse_args(argv)
+    world = sorted(args.world, key=lambda a: a.partition("=")[0])
+    try:
+        config = override_all(PRESETS[args.preset], world, flag="--world")
+    except ValueError as err:
+        p.error(str(err))
+    name = args.preset + ("-world-" + ",".join(world) if world else "")
     t0 = time.perf_counter()
-    task = FurnMove(PRESETS[args.preset])
+    task = FurnMove(config)
     rows = score(task, args.split, tuple(args.policies))
     seconds = time.perf_counter() - t0
     command = "python experiments/furnmove_fixed_policies.py " + " ".join(
         argv if argv is not None else sys.argv[1:])
-    caption = (f"FurnMove `{args.preset}` world, {task.num_eval_episodes(args.split)} "
+    caption = (f"FurnMove `{name}` world, {task.num_eval_episodes(args.split)} "
                f"{args.split} episodes, each once (key 0); {device_name()}, {seconds:.0f} s; "
                f"`{command.strip()}`. Success and MD-SPL x100; return: one agent's episode "
                "return under each reward structure.")
     os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, f"{args.preset}.json"), "w") as f:
+    with open(os.path.join(args.out, f"{name}.json"), "w") as f:
         json.dump({"command": command.strip(), "device": device_name(), "seconds": seconds,
                    "split": args.split, "policies": rows}, f, indent=1)
     text = table(rows, caption)
-    with open(os.path.join(args.out, f"{args.preset}.md"), "w") as f:
+    with open(os.path.join(args.out, f"{name}.md"), "w") as f:
         f.write(text)
     print(text)
     return rows

@@ -9,7 +9,12 @@ from typing import Any
 
 
 def _parse_value(text: str, current: Any, field: str, flag: str) -> Any:
-    """``text`` as a value of the type of ``current`` (bool, int, float, str or None)."""
+    """``text`` as a value of the type of ``current`` (bool, int, float, str or None; for a
+    tuple of those, comma-separated elements typed like its elements, e.g. ``9,11``)."""
+    if isinstance(current, tuple) and current and not any(
+            isinstance(c, (tuple, list, dict)) for c in current):
+        return tuple(_parse_value(part.strip(), current[min(i, len(current) - 1)], field, flag)
+                     for i, part in enumerate(text.split(",")))
     try:
         if isinstance(current, bool):
             if text.lower() not in ("true", "false"):

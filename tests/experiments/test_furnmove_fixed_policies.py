@@ -50,3 +50,17 @@ def test_writes_the_table_and_json(scored):
     assert set(data["policies"]) == set(rows) and data["split"] == "val"
     text = (out / "test.md").read_text()
     assert all(f"| {name} |" in text for name in rows)
+
+
+def test_world_overrides_reach_the_env_and_name_the_files(tmp_path):
+    rows = furnmove_fixed_policies.main(["--preset", "test", "--out", str(tmp_path),
+                                         "--policies", "pass", "--world", "max_steps=40"])
+    assert rows["pass"]["length"] == pytest.approx(40)
+    np.testing.assert_allclose(rows["pass"]["return:terminal"], -0.4, rtol=1e-5)
+    text = (tmp_path / "test-world-max_steps=40.md").read_text()
+    assert "`test-world-max_steps=40` world" in text
+    for bad in ("room_cells=9,x", "rooms=3"):
+        with pytest.raises(SystemExit) as err:
+            furnmove_fixed_policies.main(["--preset", "test", "--out", str(tmp_path),
+                                          "--world", bad])
+        assert err.value.code == 2

@@ -292,11 +292,16 @@ def test_set_overrides_nested_config_fields_with_typed_values():
                    "net.hidden_size=64")
     assert (got.ppo.lr, got.ppo.normalize_advantage, got.net.hidden_size) == (3e-4, True, 64)
     assert got.ppo.num_epochs == cfg.ppo.num_epochs and got.view == cfg.view
+    # A tuple field takes comma-separated elements of its elements' type, of any length.
+    fracs = override(cfg, "eval_fracs=0.25, 1")
+    assert fracs.eval_fracs == (0.25, 1.0) and type(fracs.eval_fracs[1]) is float
+    assert override(cfg, "net.conv_widths=4,8,8,16").net.conv_widths == (4, 8, 8, 16)
     for bad, message in (("ppo.lrr=1", "PPOConfig has no field 'lrr'"),
                          ("ppo.lr=abc", "'abc' is not a float"),
                          ("num_envs=1.5", "'1.5' is not a int"),
                          ("ppo", "expected FIELD=VALUE"),
-                         ("eval_fracs=1", "a tuple field cannot be set"),
+                         ("eval_fracs=0.1,x", "'x' is not a float"),
+                         ("net.conv_widths=8,1.5", "'1.5' is not a int"),
                          ("ppo.normalize_advantage=yes", "is not a bool")):
         with pytest.raises(ValueError, match=message):
             override(cfg, bad)

@@ -40,7 +40,8 @@ from g2p_envs.furnmove import PRESETS, REWARD_STRUCTURES, FurnMove
 from g2p_envs.furnmove import env as fm
 from g2p_jax.evaluate import coordination_actor, make_evaluate_actor, summarize
 from g2p_jax.experiment import device_name
-from g2p_jax.overrides import override_all
+from g2p_jax.tasks import sort_world_overrides, world_folder
+from g2p_tasks import TASKS
 
 
 def _share(mask: jax.Array) -> jax.Array:
@@ -115,12 +116,12 @@ def main(argv: list[str] | None = None) -> dict:
                    help="override a field of the preset's world, e.g. room_cells=9,10 "
                    "(repeatable); the files are named <preset>-world-<overrides>")
     args = p.parse_args(argv)
-    world = sorted(args.world, key=lambda a: a.partition("=")[0])
+    world = sort_world_overrides(args.world)
     try:
-        config = override_all(PRESETS[args.preset], world, flag="--world")
+        config = TASKS["furnmove"].world_config(args.preset, world)
     except ValueError as err:
         p.error(str(err))
-    name = args.preset + ("-world-" + ",".join(world) if world else "")
+    name = args.preset + ("-" + world_folder(world) if world else "")
     t0 = time.perf_counter()
     task = FurnMove(config)
     rows = score(task, args.split, tuple(args.policies))

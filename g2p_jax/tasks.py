@@ -156,6 +156,16 @@ class PaperNumbers:
     label: str = "paper"
 
 
+
+def sort_world_overrides(world: Sequence[str]) -> list[str]:
+    """``FIELD=VALUE`` world overrides in the order that names their folder: by field."""
+    return sorted(world, key=lambda a: a.partition("=")[0])
+
+
+def world_folder(overrides: Sequence[str]) -> str:
+    """The folder part that names sorted world ``overrides``: ``world-<a=1>,<b=2>``."""
+    return "world-" + ",".join(overrides)
+
 @dataclasses.dataclass(frozen=True)
 class TaskSpec:
     """One task, declared.
@@ -327,7 +337,7 @@ class TaskSpec:
         out = {"preset": preset, "reward": reward,
                **{o.name: given.get(o.name, o.default) for o in self.options}}
         if world:
-            out["world_overrides"] = sorted(world, key=lambda a: a.partition("=")[0])
+            out["world_overrides"] = sort_world_overrides(world)
         return out
 
     def path(self, settings: Mapping[str, Any]) -> str:
@@ -337,7 +347,7 @@ class TaskSpec:
         parts = [self.name, str(settings["preset"])]
         parts += [o.path.format(settings[o.name]) for o in self.options if o.path]
         if settings.get("world_overrides"):
-            parts.append("world-" + ",".join(settings["world_overrides"]))
+            parts.append(world_folder(settings["world_overrides"]))
         return "/".join([*parts, str(settings["reward"])])
 
     def world_config(self, preset: str, overrides: Sequence[str] = ()) -> Any:

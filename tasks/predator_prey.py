@@ -52,6 +52,10 @@ class TrainPreset:
     # (results/predator_prey/README.md#the-student-plateau).
     pixel_feature_norm: bool = False
     eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
+    # The grid expert's envs per update and PPO minibatches (None: num_envs, num_minibatches).
+    # Its budget is fixed in env steps, so more envs per update means fewer updates.
+    expert_num_envs: int | None = None
+    expert_num_minibatches: int | None = None
 
 
 TRAIN_PRESETS = {
@@ -70,9 +74,13 @@ TRAIN_PRESETS = {
                           conv_widths=(8, 16, 16), num_minibatches=2, il_epochs=4,
                           il_minibatches=4, pixel_core="gru", pixel_feature_norm=True,
                           eval_fracs=(0.1, 0.5, 1.0)),
-    # The paper's: 84x84, Nature-style CNN 32-64-64 (k4 s2), 3M steps.
+    # The paper's: 84x84, Nature-style CNN 32-64-64 (k4 s2), 3M steps. The pixel routines
+    # step 512 envs per update; the grid expert learns with cpu-1m's 64 envs and 2 minibatches:
+    # 3M steps at 512 envs and 4 minibatches (120 updates) gave an n = 6 team reward of 12.1,
+    # against 1020.8 with 64 and 2 (940 updates), on the same world
+    # (results/predator_prey/README.md#the-paper-preset-on-one-gpu).
     "paper": TrainPreset(steps=3_000_000, expert_steps=3_000_000, num_envs=512, rollout_len=50,
-                         conv_widths=None),
+                         conv_widths=None, expert_num_envs=64, expert_num_minibatches=2),
     # Seconds-long runs for smoke tests.
     "test": TrainPreset(steps=2 * 8 * 25 * 10, expert_steps=2 * 8 * 25 * 10, num_envs=8,
                         rollout_len=25, conv_widths=(8, 8, 8), feature_size=16,
@@ -110,15 +118,18 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
     """The config of the task's routine ``routine`` (a key of :data:`ROUTINES`) on ``preset``;
     ``steps`` (None: the preset's budget) overrides the budget."""
     spec = ROUTINES[routine]
-    budget = steps or (preset.expert_steps if routine == "expert" else preset.steps)
+    expert = routine == "expert"
+    budget = steps or (preset.expert_steps if expert else preset.steps)
     return TrainConfig(
         routine=spec.routine, teacher=spec.teacher, total_steps=budget, view=spec.view,
-        net=net_config(spec.view, preset), num_envs=preset.num_envs,
+        net=net_config(spec.view, preset),
+        num_envs=(expert and preset.expert_num_envs) or preset.num_envs,
         rollout_len=preset.rollout_len,
         # MPE's short episodes: gamma 0.95 (the MPE papers' discount), habitat's other PPO
         # settings.
-        ppo=PPOConfig(lr=preset.expert_lr if routine == "expert" else preset.lr, gamma=0.95,
-                      num_minibatches=preset.num_minibatches, reward_scale=preset.reward_scale),
+        ppo=PPOConfig(lr=preset.expert_lr if expert else preset.lr, gamma=0.95,
+                      num_minibatches=(expert and preset.expert_num_minibatches)
+                      or preset.num_minibatches, reward_scale=preset.reward_scale),
         il=ILConfig(lr=preset.il_lr, num_epochs=preset.il_epochs,
                     num_minibatches=preset.il_minibatches or preset.num_minibatches),
         eval_fracs=preset.eval_fracs, seed=seed,

@@ -79,3 +79,18 @@ def test_cpu_pixel_models_normalise_their_features_and_the_paper_models_do_not()
         assert cfg.net.core == ("gru" if normed else "none")
         # The grid expert, the students' teacher, is the same model either way.
         assert spec.config(preset, "expert").net.feature_norm is False
+
+
+def test_the_paper_expert_learns_as_the_cpu_expert_and_its_pixel_routines_step_512_envs():
+    import dataclasses
+
+    from g2p_tasks import TASKS
+
+    spec = TASKS["predator_prey"]
+    paper, cpu = spec.config("paper", "expert"), spec.config("cpu-1m", "expert")
+    assert (paper.num_envs, paper.ppo.num_minibatches) == (64, 2)
+    # The grid view does not see the image size, so only the evaluation points differ.
+    assert dataclasses.replace(paper, eval_fracs=cpu.eval_fracs) == cpu
+    for routine in ("gridtopix", "gridtopix_then_directpix", "directpix"):
+        cfg = spec.config("paper", routine)
+        assert (cfg.num_envs, cfg.ppo.num_minibatches) == (512, 4), routine

@@ -156,7 +156,6 @@ class PaperNumbers:
     label: str = "paper"
 
 
-
 def sort_world_overrides(world: Sequence[str]) -> list[str]:
     """``FIELD=VALUE`` world overrides in the order that names their folder: by field."""
     return sorted(world, key=lambda a: a.partition("=")[0])
@@ -165,6 +164,7 @@ def sort_world_overrides(world: Sequence[str]) -> list[str]:
 def world_folder(overrides: Sequence[str]) -> str:
     """The folder part that names sorted world ``overrides``: ``world-<a=1>,<b=2>``."""
     return "world-" + ",".join(overrides)
+
 
 @dataclasses.dataclass(frozen=True)
 class TaskSpec:

@@ -120,16 +120,17 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
     spec = ROUTINES[routine]
     expert = routine == "expert"
     budget = steps or (preset.expert_steps if expert else preset.steps)
+    num_envs, num_minibatches = preset.num_envs, preset.num_minibatches
+    if expert:
+        num_envs = preset.expert_num_envs or num_envs
+        num_minibatches = preset.expert_num_minibatches or num_minibatches
     return TrainConfig(
         routine=spec.routine, teacher=spec.teacher, total_steps=budget, view=spec.view,
-        net=net_config(spec.view, preset),
-        num_envs=(expert and preset.expert_num_envs) or preset.num_envs,
-        rollout_len=preset.rollout_len,
+        net=net_config(spec.view, preset), num_envs=num_envs, rollout_len=preset.rollout_len,
         # MPE's short episodes: gamma 0.95 (the MPE papers' discount), habitat's other PPO
         # settings.
         ppo=PPOConfig(lr=preset.expert_lr if expert else preset.lr, gamma=0.95,
-                      num_minibatches=(expert and preset.expert_num_minibatches)
-                      or preset.num_minibatches, reward_scale=preset.reward_scale),
+                      num_minibatches=num_minibatches, reward_scale=preset.reward_scale),
         il=ILConfig(lr=preset.il_lr, num_epochs=preset.il_epochs,
                     num_minibatches=preset.il_minibatches or preset.num_minibatches),
         eval_fracs=preset.eval_fracs, seed=seed,

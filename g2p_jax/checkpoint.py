@@ -181,6 +181,19 @@ def _checkpoints_dir(path: str) -> str:
     return inner if os.path.isdir(inner) else path
 
 
+def _on_this_device(item_dir: str) -> Any:
+    """The saved item's tree of arrays as shape-dtype structs on this process's first device.
+    Restoring with the saved shardings fails on another topology (a policy saved on CPU
+    devices and read on a GPU, or on another device count), and a teacher's or an
+    evaluation's params are small enough to sit whole on one device."""
+    with ocp.StandardCheckpointer() as checkpointer:
+        metadata = checkpointer.metadata(item_dir)
+    tree = getattr(metadata, "item_metadata", metadata)
+    tree = getattr(tree, "tree", tree)
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    return jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=device), tree)
+
+
 def _restore_policy(path: str, step: int | None) -> tuple[int, dict]:
     """``(step, {"policy": params, "config": dict})`` of checkpoint ``step`` (default: the
     newest readable one, see :func:`newest_readable`) of a run directory or its
@@ -188,9 +201,10 @@ def _restore_policy(path: str, step: int | None) -> tuple[int, dict]:
     directory = _checkpoints_dir(path)
 
     def read(step: int) -> dict:
+        target = _on_this_device(os.path.join(os.path.abspath(directory), str(step), "policy"))
         with _manager(directory) as manager:
             return manager.restore(step, args=ocp.args.Composite(
-                policy=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
+                policy=ocp.args.StandardRestore(target), config=ocp.args.JsonRestore()))
 
     if step is not None:
         verify(directory, step)

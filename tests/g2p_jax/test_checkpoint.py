@@ -1,9 +1,12 @@
 import json
 import os
+import subprocess
+import sys
 
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from toy_env import REWARD, Toy
 
@@ -227,3 +230,32 @@ def test_act_takes_the_envs_observations_and_gives_its_actions(joint):
     _, pi, _ = policy.apply(rows.obs(obs), policy.initial_carry(5, 2), rows.start(start))
     mode, _ = policy.act(obs, policy.initial_carry(5, 2), start, None, deterministic=True)
     assert (mode == rows.env_action(pi.mode())).all()
+
+
+_SAVE_ON_TWO_DEVICES = """
+import sys
+import jax, jax.numpy as jnp, numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from g2p_jax import checkpoint
+assert len(jax.devices()) == 2
+mesh = Mesh(np.array(jax.devices()), ("batch",))
+params = {"w": jax.device_put(jnp.arange(8.0).reshape(2, 4), NamedSharding(mesh, PartitionSpec()))}
+checkpoint.save(sys.argv[1], 3, params, params, {"net": {}, "view": "grid"})
+"""
+
+
+def test_a_policy_saved_on_another_device_topology_loads_here(tmp_path):
+    # A teacher trained on a 2-device CPU mesh is read by a 1-device process (as a CPU
+    # teacher is read on one GPU): restoring with the saved shardings would refuse it.
+    env = {**os.environ, "JAX_PLATFORMS": "cpu",
+           "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    subprocess.run([sys.executable, "-c", _SAVE_ON_TWO_DEVICES, str(tmp_path)], env=env,
+                   check=True, capture_output=True)
+    assert len(jax.devices()) == 1
+    step, restored = checkpoint._restore_policy(str(tmp_path), None)
+    assert step == 3
+    np.testing.assert_array_equal(restored["policy"]["w"], np.arange(8.0).reshape(2, 4))
+    out = str(tmp_path / "exported")
+    assert checkpoint.export_policy(str(tmp_path), out) == 3
+    np.testing.assert_array_equal(checkpoint._restore_policy(out, None)[1]["policy"]["w"],
+                                  np.arange(8.0).reshape(2, 4))

@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import logging
 import os
 import shutil
 import sys
@@ -186,8 +187,15 @@ def _on_this_device(item_dir: str) -> Any:
     Restoring with the saved shardings fails on another topology (a policy saved on CPU
     devices and read on a GPU, or on another device count), and a teacher's or an
     evaluation's params are small enough to sit whole on one device."""
-    with ocp.StandardCheckpointer() as checkpointer:
-        metadata = checkpointer.metadata(item_dir)
+    # An item folder has no step-level metadata file, which orbax reports as a warning.
+    absl_logger = logging.getLogger("absl")
+    level = absl_logger.level
+    absl_logger.setLevel(logging.ERROR)
+    try:
+        with ocp.StandardCheckpointer() as checkpointer:
+            metadata = checkpointer.metadata(item_dir)
+    finally:
+        absl_logger.setLevel(level)
     tree = getattr(metadata, "item_metadata", metadata)
     tree = getattr(tree, "tree", tree)
     device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])

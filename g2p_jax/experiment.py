@@ -479,10 +479,18 @@ def run_info_of(spec: TaskSpec, settings: Mapping[str, Any]) -> dict:
 def summary_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> str:
     """Markdown of a summary: the spec's caption, then one row per recorded routine (in the
     spec's order) with each headline metric at its evaluations (scaled and formatted as the
-    metric says), the env steps, the wall time and the paper's numbers for these settings."""
+    metric says), the env steps, the wall time and the paper's numbers for these settings.
+    The caption names the device; where the rows were trained on different devices (a teacher
+    trained on a CPU, its students on a GPU) a device column names each row's instead."""
+    shown = [summary["routines"][name] for name in spec.routines if name in summary["routines"]]
+    devices = {entry.get("device", summary["device"]) for entry in shown}
+    per_row = len(devices) > 1
     header = ["routine", *(f"{m.heading} {' / '.join(m.at)}" for m in spec.metrics),
-              "env steps", "wall time", *paper_headings(spec)]
-    caption = spec.caption.format(**settings, device=summary["device"])
+              "env steps", "wall time", *(["device"] if per_row else []),
+              *paper_headings(spec)]
+    caption = spec.caption.format(
+        **settings, device="device per row" if per_row else next(iter(devices),
+                                                                 summary["device"]))
     if settings.get("world_overrides"):
         caption += f" World overrides: {', '.join(settings['world_overrides'])}."
     lines = [caption, "",
@@ -495,6 +503,7 @@ def summary_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) ->
         cells += [" / ".join(m.format(entry.get(label, {}).get(m.name)) for label in m.at)
                   for m in spec.metrics]
         cells += [f"{entry['env_steps'] / 1e6:.2f}M", f"{entry['wall_seconds'] / 60:.1f} min"]
+        cells += [entry.get("device", summary["device"])] if per_row else []
         cells += paper_cells(spec, settings, name)
         lines.append("| " + " | ".join(cells) + " |")
     lines += reference_rows(spec, summary, len(header) - 1 - len(spec.metrics))

@@ -265,6 +265,26 @@ def test_the_pointnav_table_is_the_papers_layout():
         "| shortest_path_il | 12.3 / 25.0 | 50.0 / 100.0 | 2.50M | 1.5 min | 30.1 / 68.7 | "
         "35.5 / 76.7 |\n")
 
+def test_a_table_whose_rows_come_from_two_devices_names_each_rows_device():
+    spec = TASKS["pointnav"]
+    entry = {"@10%": {"spl": 0.1, "success": 0.5}, "@100%": {"spl": 0.2, "success": 1.0},
+             "env_steps": 1_000_000, "wall_seconds": 60.0}
+    summary = {"device": "gpu NVIDIA H200", "routines": {
+        "expert": {**entry, "device": "cpu (2 cores, x86_64)"},
+        "gridtopix": {**entry, "device": "gpu NVIDIA H200"}}}
+    lines = experiment.summary_table(spec, summary, spec.settings("test", "shaped")).splitlines()
+    assert lines[0].startswith("PointNav, test preset, shaped reward, device per row;")
+    assert lines[2] == ("| routine | SPL @10% / @100% | Success @10% / @100% | env steps | "
+                        "wall time | device | paper: SPL | paper: Success |")
+    assert lines[4].split(" | ")[5] == "cpu (2 cores, x86_64)"
+    assert lines[5].split(" | ")[5] == "gpu NVIDIA H200"
+    # One device: the caption names it (the row's, not the summary's last writer's).
+    summary["routines"]["gridtopix"]["device"] = "cpu (2 cores, x86_64)"
+    lines = experiment.summary_table(spec, summary, spec.settings("test", "shaped")).splitlines()
+    assert lines[0].startswith("PointNav, test preset, shaped reward, cpu (2 cores, x86_64);")
+    assert "device" not in lines[2]
+
+
 
 def test_predator_prey_paths_and_headline_metrics():
     spec = TASKS["predator_prey"]

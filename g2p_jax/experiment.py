@@ -476,6 +476,17 @@ def run_info_of(spec: TaskSpec, settings: Mapping[str, Any]) -> dict:
     return info
 
 
+def devices_caption(row_devices: Sequence[str], default: str) -> tuple[str, bool]:
+    """What a table's caption says of the device of its rows (``row_devices``, one string per
+    row: a device or several joined), and whether the rows need a device column: one device
+    is named in the caption (``default`` when there are no rows); rows trained on different
+    devices (a teacher on a CPU, its students on a GPU) get a column instead."""
+    distinct = set(row_devices)
+    if len(distinct) > 1:
+        return "device per row", True
+    return next(iter(distinct), default), False
+
+
 def summary_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> str:
     """Markdown of a summary: the spec's caption, then one row per recorded routine (in the
     spec's order) with each headline metric at its evaluations (scaled and formatted as the
@@ -483,14 +494,12 @@ def summary_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) ->
     The caption names the device; where the rows were trained on different devices (a teacher
     trained on a CPU, its students on a GPU) a device column names each row's instead."""
     shown = [summary["routines"][name] for name in spec.routines if name in summary["routines"]]
-    devices = {entry.get("device", summary["device"]) for entry in shown}
-    per_row = len(devices) > 1
+    device, per_row = devices_caption([entry.get("device", summary["device"]) for entry in shown],
+                                      summary["device"])
     header = ["routine", *(f"{m.heading} {' / '.join(m.at)}" for m in spec.metrics),
               "env steps", "wall time", *(["device"] if per_row else []),
               *paper_headings(spec)]
-    caption = spec.caption.format(
-        **settings, device="device per row" if per_row else next(iter(devices),
-                                                                 summary["device"]))
+    caption = spec.caption.format(**settings, device=device)
     if settings.get("world_overrides"):
         caption += f" World overrides: {', '.join(settings['world_overrides'])}."
     lines = [caption, "",

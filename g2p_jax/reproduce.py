@@ -34,6 +34,7 @@ from g2p_jax.experiment import (
     check_plan,
     check_teacher,
     device_name,
+    devices_caption,
     evaluate_references,
     load_summary,
     mesh_for,
@@ -486,9 +487,7 @@ def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> s
     """Markdown of one results folder's table routines over seeds: each headline metric's
     mean ± 95% t-interval at its evaluations, the seeds, env steps, mean wall time per seed,
     the devices and the paper's numbers; None when no routine has a finished run."""
-    header = ["routine", "seeds", *(f"{m.heading} {' / '.join(m.at)}" for m in spec.metrics),
-              "env steps", "wall time per seed", *paper_headings(spec)]
-    rows, devices = [], set()
+    rows, devices = [], []
     for name in spec.table_routines:
         entries = _seed_entries(summary, name, spec)
         if not entries:
@@ -504,13 +503,19 @@ def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> s
         steps = {e["env_steps"] for e in entries.values()}
         wall = sum(e["wall_seconds"] for e in entries.values()) / len(entries)
         cells += [" / ".join(f"{s / 1e6:.2f}M" for s in sorted(steps)), f"{wall / 60:.1f} min"]
-        devices |= {e["device"] for e in entries.values()}
-        cells += paper_cells(spec, settings, name)
-        rows.append("| " + " | ".join(cells) + " |")
+        devices.append(", ".join(sorted({e["device"] for e in entries.values()})))
+        rows.append(cells)
     if not rows:
         return None
+    device, per_row = devices_caption(devices, "")
+    header = ["routine", "seeds", *(f"{m.heading} {' / '.join(m.at)}" for m in spec.metrics),
+              "env steps", "wall time per seed", *(["device"] if per_row else []),
+              *paper_headings(spec)]
+    rows = ["| " + " | ".join(cells + ([dev] if per_row else [])
+                              + paper_cells(spec, settings, cells[0])) + " |"
+            for cells, dev in zip(rows, devices, strict=True)]
     rows += reference_rows(spec, summary, len(header) - 2 - len(spec.metrics), seeds_column=True)
-    lines = [spec.caption.format(**settings, device=", ".join(sorted(devices))),
+    lines = [spec.caption.format(**settings, device=device),
              "Mean ± half-width of the 95% t-interval over seeds.", "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header), *rows]
     finding = finding_line(spec, summary)

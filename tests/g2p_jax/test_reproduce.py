@@ -21,6 +21,7 @@ from g2p_jax.reproduce import (
     make_plan,
     reproduce,
     seed_groups,
+    seeds_table,
 )
 from g2p_jax.stats import difference_ci, mean_ci, t95
 from g2p_tasks import TASKS
@@ -203,3 +204,33 @@ def test_the_finding_line_reads_the_interval():
     old = summary([0.6, 0.62, 0.58], [0.05, 0.1, 0.02])
     old["routines"]["gridtopix.seed3"] = {"@100%": {"reward": 0.9}, "seed": 3}
     assert "3 and 3 seeds" in finding_line(spec, old)
+
+
+def test_a_seeds_table_whose_rows_come_from_two_devices_names_each_rows_devices():
+    spec = TASKS["pointnav"]
+    settings = spec.settings("test", "shaped")
+
+    def entry(spl, device, seed):
+        return {"@10%": {"spl": spl, "success": 0.5}, "@100%": {"spl": spl, "success": 1.0},
+                "env_steps": 1_000_000, "wall_seconds": 60.0, "device": device, "seed": seed}
+
+    cpu, gpu = "cpu (2 cores, x86_64)", "gpu NVIDIA H200"
+    summary = {"device": gpu, "routines": {
+        "expert": entry(0.5, cpu, 0), "expert.seed1": entry(0.7, cpu, 1),
+        "gridtopix": entry(0.2, gpu, 0), "gridtopix.seed1": entry(0.4, cpu, 1)}}
+    lines = seeds_table(spec, summary, settings).splitlines()
+    assert lines[0].startswith("PointNav, test preset, shaped reward, device per row;")
+    assert lines[3] == ("| routine | seeds | SPL @10% / @100% | Success @10% / @100% | "
+                        "env steps | wall time per seed | device | paper: SPL | "
+                        "paper: Success |")
+    expert = next(line for line in lines if line.startswith("| expert |"))
+    student = next(line for line in lines if line.startswith("| gridtopix |"))
+    assert expert.split(" | ")[6] == cpu
+    assert student.split(" | ")[6] == f"{cpu}, {gpu}"
+    mean, half = mean_ci([20.0, 40.0])
+    assert student.split(" | ")[2] == f"{mean:.1f} ± {half:.1f} / {mean:.1f} ± {half:.1f}"
+    # Every row on one device: the caption names it and there is no device column.
+    summary["routines"]["gridtopix"]["device"] = cpu
+    lines = seeds_table(spec, summary, settings).splitlines()
+    assert lines[0].startswith(f"PointNav, test preset, shaped reward, {cpu};")
+    assert "device" not in lines[3]

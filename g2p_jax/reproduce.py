@@ -486,7 +486,9 @@ def finding_line(spec: TaskSpec, summary: dict) -> str | None:
 def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> str | None:
     """Markdown of one results folder's table routines over seeds: each headline metric's
     mean ± 95% t-interval at its evaluations, the seeds, env steps, mean wall time per seed,
-    the devices and the paper's numbers; None when no routine has a finished run."""
+    the devices (in the caption, or a column where the rows differ: see
+    :func:`g2p_jax.experiment.devices_caption`) and the paper's numbers; None when no routine
+    has a finished run."""
     rows, devices = [], []
     for name in spec.table_routines:
         entries = _seed_entries(summary, name, spec)

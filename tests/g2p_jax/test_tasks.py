@@ -265,6 +265,7 @@ def test_the_pointnav_table_is_the_papers_layout():
         "| shortest_path_il | 12.3 / 25.0 | 50.0 / 100.0 | 2.50M | 1.5 min | 30.1 / 68.7 | "
         "35.5 / 76.7 |\n")
 
+
 def test_a_table_whose_rows_come_from_two_devices_names_each_rows_device():
     spec = TASKS["pointnav"]
     entry = {"@10%": {"spl": 0.1, "success": 0.5}, "@100%": {"spl": 0.2, "success": 1.0},
@@ -283,7 +284,6 @@ def test_a_table_whose_rows_come_from_two_devices_names_each_rows_device():
     lines = experiment.summary_table(spec, summary, spec.settings("test", "shaped")).splitlines()
     assert lines[0].startswith("PointNav, test preset, shaped reward, cpu (2 cores, x86_64);")
     assert "device" not in lines[2]
-
 
 
 def test_predator_prey_paths_and_headline_metrics():

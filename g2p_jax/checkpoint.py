@@ -277,7 +277,8 @@ def restore(directory: str, target: Any, step: int | None = None) -> tuple[Any, 
 
 @dataclasses.dataclass(frozen=True)
 class LoadedPolicy:
-    """A frozen policy: network config, params and the view it reads.
+    """A frozen policy: network config, params, the view it reads and the checkpoint step it
+    was read from (the number of chunks its run had trained; None when built by hand).
 
     ``apply(obs, carry, start) -> (carry, pi, value)`` with the rows of the policy's kind (one
     per agent, ``obs`` leaves ``[N, ...]``; or one per environment for a joint policy,
@@ -288,6 +289,7 @@ class LoadedPolicy:
     params: Any
     view: str
     config: dict
+    step: int | None = None
 
     @property
     def network(self) -> Policy:
@@ -323,11 +325,11 @@ class LoadedPolicy:
 def load_policy(path: str, step: int | None = None) -> LoadedPolicy:
     """Load the learner of a run directory (or of its ``checkpoints/`` folder) as a frozen
     :class:`Policy`; the latest checkpoint unless ``step`` is given."""
-    _, restored = _restore_policy(path, step)
+    step, restored = _restore_policy(path, step)
     config = restored["config"]
     params = jax.tree.map(np.asarray, restored["policy"])
     net = NetConfig.from_dict(config["net"])
-    return LoadedPolicy(net=net, params=params, view=config["view"], config=config)
+    return LoadedPolicy(net=net, params=params, view=config["view"], config=config, step=step)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -114,6 +114,26 @@ def device_name() -> str:
     return f"{dev.platform} {dev.device_kind}"
 
 
+def processor_name(cpuinfo: str = "/proc/cpuinfo") -> str:
+    """The host CPU's model and its widest vector extension, e.g. ``"AMD EPYC, avx2"``
+    (``platform.processor()`` where ``cpuinfo`` cannot be read). Recorded beside the device
+    because XLA's CPU code, and so a CPU run's float rounding, depends on the instruction
+    set: the same run on two x86_64 hosts can differ from its first update on."""
+    try:
+        with open(cpuinfo) as f:
+            lines = f.read().splitlines()
+    except OSError:
+        return platform.processor() or platform.machine()
+    fields = {}
+    for line in lines:
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    flags = set(fields.get("flags", "").split())
+    widest = next((ext for ext in ("avx512f", "avx2", "avx", "sse4_2") if ext in flags), None)
+    model = fields.get("model name") or platform.processor() or platform.machine()
+    return model if widest is None else f"{model}, {widest}"
+
+
 def field_defaults(cfg: Any) -> dict[str, Any]:
     """The defaults of the fields of dataclass ``cfg``'s class, as JSON values (as a run
     records its world); fields without a default are left out."""
@@ -406,6 +426,7 @@ def record_run(
         "wall_seconds": seconds,
         "last_call_seconds": call_seconds,
         "device": device_name(),
+        "processor": processor_name(),
         "devices": devices,
         "command": command,
         "teacher": teacher_path,

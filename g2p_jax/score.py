@@ -26,7 +26,7 @@ import jax
 from g2p_envs.core import Env, wrap_for_training
 from g2p_jax.checkpoint import LoadedPolicy, load_policy
 from g2p_jax.evaluate import make_evaluate, summarize
-from g2p_jax.experiment import device_name, field_defaults
+from g2p_jax.experiment import device_name, field_defaults, processor_name
 from g2p_jax.tasks import TaskSpec
 
 ACTIONS = {"sampled": False, "mode": True}  # name -> make_evaluate's ``deterministic``
@@ -120,7 +120,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(tasks: Mapping[str, TaskSpec], argv: list[str] | None = None) -> list[dict]:
     """Runs the command line ``argv`` (default ``sys.argv[1:]``) over the registered ``tasks``;
     prints one table per policy and returns ``[{"policy", "task", "settings", "step", "split",
-    "episodes", "device", "world_differences", "scores": {actions: {metric: mean}}}]``. Every
+    "episodes", "key", "device", "processor", "world_differences", "scores": {actions:
+    {metric: mean}}}]``. Every
     policy is loaded and checked before any env is built; a problem exits with one line."""
     args = parse_args(argv)
     if args.out and not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
@@ -176,7 +177,8 @@ def main(tasks: Mapping[str, TaskSpec], argv: list[str] | None = None) -> list[d
         out.append({"policy": path, "task": spec.name, "settings": settings,
                     "step": policy.step, "split": split, "episodes": episodes,
                     "key": "run" if args.key is None else args.key, "device": device_name(),
-                    "world_differences": differences, "scores": scores})
+                    "processor": processor_name(), "world_differences": differences,
+                    "scores": scores})
     if args.out:
         with open(args.out, "w") as f:
             json.dump(out, f, indent=1)

@@ -1,8 +1,10 @@
-"""g2p_jax.experiment: summaries recorded by processes that share a results directory."""
+"""g2p_jax.experiment: summaries recorded by processes that share a results directory; the
+host processor a summary entry names."""
 
 import argparse
 import json
 import os
+import platform
 
 from g2p_jax import experiment
 from g2p_tasks import TASKS
@@ -64,3 +66,18 @@ def test_runs_are_named_by_seed_and_budget_and_fresh_removes_only_the_one_named(
     assert experiment.result_name("expert", 0, None) == "expert"
     assert experiment.result_name("expert", 2, 9000) == "expert.seed2.steps9000"
     assert experiment.run_folder("expert", 2, 9000) == os.path.join("expert", "seed2-steps9000")
+
+
+def test_the_processor_names_the_model_and_its_widest_vector_extension(tmp_path):
+    info = tmp_path / "cpuinfo"
+    core = ("processor\t: {i}\nvendor_id\t: GenuineIntel\nmodel name\t: Intel(R) Xeon(R) "
+            "Platinum 8481C CPU @ 2.70GHz\nflags\t\t: fpu sse4_2 avx avx2 fma {extra}\n\n")
+    info.write_text(core.format(i=0, extra="avx512f avx512bw") + core.format(i=1, extra=""))
+    assert experiment.processor_name(str(info)) == (
+        "Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz, avx512f")  # the first core's
+    info.write_text("model name\t: AMD EPYC\nflags\t\t: fpu sse4_2 avx avx2\n")
+    assert experiment.processor_name(str(info)) == "AMD EPYC, avx2"
+    info.write_text("model name\t: Some CPU\nflags\t\t: fpu\n")
+    assert experiment.processor_name(str(info)) == "Some CPU"
+    assert experiment.processor_name(str(tmp_path / "missing")) == (
+        platform.processor() or platform.machine())

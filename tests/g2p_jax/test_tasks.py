@@ -35,6 +35,7 @@ def test_a_toy_spec_runs_every_routine_through_the_shared_main(tmp_path):
         for label in ("@10%", "@100%"):
             assert entry[label] == {"right": entry["evals"][label]["success"],
                                     "right_at_end": entry["evals"][label]["success"]}
+        assert entry["processor"] == experiment.processor_name()
     # The policy teacher is the teacher routine's run; the oracle needs none.
     assert on_disk["routines"]["student"]["teacher"] == str(
         runs / "toy/test/len8/terminal/grid_rl/seed0")

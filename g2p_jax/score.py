@@ -74,9 +74,8 @@ def run_eval_key(policy: LoadedPolicy) -> jax.Array:
     return jax.random.fold_in(jax.random.PRNGKey(seed + 1), policy.step - 1)
 
 
-def score_policy(spec: TaskSpec, policy: LoadedPolicy, env: Env, env_params: Any, split: str,
-                 key: jax.Array, actions: Sequence[str] = tuple(ACTIONS)
-                 ) -> dict[str, dict[str, float]]:
+def score_policy(policy: LoadedPolicy, env: Env, env_params: Any, split: str, key: jax.Array,
+                 actions: Sequence[str] = tuple(ACTIONS)) -> dict[str, dict[str, float]]:
     """``{actions: {metric key: mean over the episodes}}``: ``policy`` on the fixed episodes of
     ``split`` of ``env`` (the task wrapped for training under a reward structure), with every
     way of choosing actions in ``actions`` (names of :data:`ACTIONS`), each from ``key``."""
@@ -169,7 +168,7 @@ def main(tasks: Mapping[str, TaskSpec], argv: list[str] | None = None) -> list[d
         for line in differences:
             print(f"note: {path}: world field {line} (recorded -> now)", file=sys.stderr)
         key = run_eval_key(policy) if args.key is None else jax.random.PRNGKey(args.key)
-        scores = score_policy(spec, policy, env, env_params, split, key, actions)
+        scores = score_policy(policy, env, env_params, split, key, actions)
         title = spec.title.format(**settings)
         print(f"{path}: {title}, step {policy.step}, {split} split ({episodes} episodes), "
               f"on {device_name()}")

@@ -72,7 +72,7 @@ def test_mode_actions_are_each_distributions_mode(teacher):
         actor = params["params"]["actor"]
         actor["kernel"] = np.zeros_like(actor["kernel"])
         actor["bias"] = 50.0 * np.eye(4, dtype=np.float32)[a]
-        got = score.score_policy(spec, dataclasses.replace(policy, params=params), env,
+        got = score.score_policy(dataclasses.replace(policy, params=params), env,
                                  env.default_params, "val", key)
         assert got["sampled"] == got["mode"]
         successes.append(got["mode"]["success"])

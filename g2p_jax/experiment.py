@@ -146,6 +146,25 @@ def field_defaults(cfg: Any) -> dict[str, Any]:
     return json.loads(json.dumps(out))
 
 
+def world_field_differences(spec: TaskSpec, settings: Mapping[str, Any],
+                            recorded: Mapping[str, Any] | None
+                            ) -> list[tuple[str, Any, Any]] | None:
+    """``(field, recorded value, value in settings' world)`` for each world field where a
+    run's ``recorded`` world differs from the one ``settings`` builds now; None when either
+    world is unknown (a run that recorded none, a world that is not a config). A field the
+    record lacks was added to the config after the run, so the run had its default."""
+    here = spec.world(settings["preset"], settings.get("world_overrides", ()))
+    if recorded is None or here is None:
+        return None
+    defaults = field_defaults(spec.world_config(settings["preset"]))
+    out = []
+    for field in sorted(set(recorded) | set(here)):
+        theirs = recorded.get(field, defaults.get(field))
+        if theirs != here.get(field):
+            out.append((field, theirs, here.get(field)))
+    return out
+
+
 def check_teacher(spec: TaskSpec, settings: Mapping[str, Any], path: str) -> None:
     """Exits with one line naming the mismatch when the policy saved under ``path`` cannot
     teach ``spec``'s routines in ``settings``' world: another task, another view than the
@@ -164,18 +183,13 @@ def check_teacher(spec: TaskSpec, settings: Mapping[str, Any], path: str) -> Non
     if policy.view != want.view:
         problems.append(f"it reads the {policy.view!r} view; {spec.name}'s teachers read "
                         f"{want.view!r}")
-    here = spec.world(settings["preset"], settings.get("world_overrides", ()))
-    if info.get("world") is not None and here is not None:
-        # Field by field, leaving out what only the pixel view reads: a grid teacher of the
-        # same world with another camera still teaches. A field the teacher's record lacks
-        # was added to the config after it ran, so it ran with that field's default.
-        defaults = field_defaults(spec.world_config(settings["preset"]))
-        for field in sorted(set(info["world"]) | set(here)):
-            theirs = info["world"].get(field, defaults.get(field))
-            if field in spec.pixel_fields or theirs == here.get(field):
-                continue
-            problems.append(f"its world has {field}={theirs}, this run's "
-                            f"({settings['preset']}) has {here.get(field)}")
+    differences = world_field_differences(spec, settings, info.get("world"))
+    if differences is not None:
+        # Leaving out what only the pixel view reads: a grid teacher of the same world with
+        # another camera still teaches.
+        problems += [f"its world has {field}={theirs}, this run's ({settings['preset']}) has "
+                     f"{ours}" for field, theirs, ours in differences
+                     if field not in spec.pixel_fields]
     elif info.get("preset", settings["preset"]) != settings["preset"]:
         problems.append(f"it was trained on the {info['preset']!r} world, this run is "
                         f"{settings['preset']!r}")

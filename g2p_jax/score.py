@@ -26,7 +26,7 @@ import jax
 from g2p_envs.core import Env, wrap_for_training
 from g2p_jax.checkpoint import LoadedPolicy, load_policy
 from g2p_jax.evaluate import make_evaluate, summarize
-from g2p_jax.experiment import device_name, field_defaults, processor_name
+from g2p_jax.experiment import device_name, processor_name, world_field_differences
 from g2p_jax.tasks import TaskSpec
 
 ACTIONS = {"sampled": False, "mode": True}  # name -> make_evaluate's ``deterministic``
@@ -55,14 +55,8 @@ def world_differences(spec: TaskSpec, settings: Mapping[str, Any],
     """``"field: recorded -> now"`` for each world field where the world the policy was
     trained in (its config's ``world``) differs from the one ``settings`` builds now, e.g.
     after the preset changed; empty when the run recorded no world."""
-    recorded = config.get("world")
-    here = spec.world(settings["preset"], settings.get("world_overrides", ()))
-    if recorded is None or here is None:
-        return []
-    defaults = field_defaults(spec.world_config(settings["preset"]))
-    return [f"{field}: {recorded.get(field, defaults.get(field))} -> {here.get(field)}"
-            for field in sorted(set(recorded) | set(here))
-            if recorded.get(field, defaults.get(field)) != here.get(field)]
+    differences = world_field_differences(spec, settings, config.get("world")) or []
+    return [f"{field}: {theirs} -> {ours}" for field, theirs, ours in differences]
 
 
 def run_eval_key(policy: LoadedPolicy) -> jax.Array:

@@ -1,6 +1,7 @@
 """Visual predator-prey (MPE simple_tag on MJX), declared: n predators (``--n``) on the n3
 world of :mod:`g2p_envs.predator_prey` with each preset's image size, the paper's feed-forward
-learners (the cpu presets' pixel models add a GRU), the grid expert, GridToPix,
+learners (the cpu presets' pixel models add a GRU, and their GridToPix imitates under teacher
+forcing), the grid expert, GridToPix,
 GridToPix->DirectPix and DirectPix, and the team's episode reward (the sum over predators, the
 paper's measure) beside one predator's and the collisions."""
 
@@ -51,6 +52,11 @@ class TrainPreset:
     # can sit on the imitation loss's starting plateau for its whole budget
     # (results/predator_prey/README.md#the-student-plateau).
     pixel_feature_norm: bool = False
+    # GridToPix's teacher-forcing schedule (ILConfig.schedule; GridToPix->DirectPix's imitation
+    # phase keeps DAgger). At n = 6, cpu-1m, teacher forcing ended 324.6 team-reward points
+    # above DAgger, paired over two seeds: DAgger's student falls back once its own play
+    # drives the rollouts (results/predator_prey/README.md#teacher-forcing-against-dagger-at-n--6).
+    gridtopix_schedule: str = "dagger"
     eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
     # The grid expert's envs per update and PPO minibatches (None: num_envs, num_minibatches).
     # Its budget is fixed in env steps, so more envs per update means fewer updates.
@@ -65,16 +71,18 @@ TRAIN_PRESETS = {
     # The pixel models have a GRU of 128 after the CNN, which sees the motion one frame hides
     # (the paper's are feed-forward), and imitation takes 4 epochs of 4 minibatches per update,
     # which a recurrent student needs (results/predator_prey/README.md#a-recurrent-student).
+    # GridToPix imitates under teacher forcing throughout.
     "cpu": TrainPreset(steps=300_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
                        conv_widths=(8, 16, 16), num_minibatches=2, il_epochs=4,
                        il_minibatches=4, pixel_core="gru", pixel_feature_norm=True,
-                       eval_fracs=(0.1, 0.5, 1.0)),
+                       gridtopix_schedule="teacher", eval_fracs=(0.1, 0.5, 1.0)),
     # The cpu preset with the pixel routines at 1M steps (about 3.3x).
     "cpu-1m": TrainPreset(steps=1_000_000, expert_steps=3_000_000, num_envs=64, rollout_len=50,
                           conv_widths=(8, 16, 16), num_minibatches=2, il_epochs=4,
                           il_minibatches=4, pixel_core="gru", pixel_feature_norm=True,
-                          eval_fracs=(0.1, 0.5, 1.0)),
-    # The paper's: 84x84, Nature-style CNN 32-64-64 (k4 s2), 3M steps. The pixel routines
+                          gridtopix_schedule="teacher", eval_fracs=(0.1, 0.5, 1.0)),
+    # The paper's: 84x84, Nature-style CNN 32-64-64 (k4 s2), 3M steps, DAgger (the paper's
+    # main schedule; it gives none for this task). The pixel routines
     # step 512 envs per update; the grid expert learns with cpu-1m's 64 envs and 2 minibatches:
     # 3M steps at 512 envs and 4 minibatches (120 updates) gave an n = 6 team reward of 12.1,
     # against 1020.8 with 64 and 2 (940 updates), on the same world
@@ -132,7 +140,8 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
         ppo=PPOConfig(lr=preset.expert_lr if expert else preset.lr, gamma=0.95,
                       num_minibatches=num_minibatches, reward_scale=preset.reward_scale),
         il=ILConfig(lr=preset.il_lr, num_epochs=preset.il_epochs,
-                    num_minibatches=preset.il_minibatches or preset.num_minibatches),
+                    num_minibatches=preset.il_minibatches or preset.num_minibatches,
+                    schedule=preset.gridtopix_schedule if routine == "gridtopix" else "dagger"),
         eval_fracs=preset.eval_fracs, seed=seed,
     )
 

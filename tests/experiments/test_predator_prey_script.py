@@ -2,6 +2,7 @@
 GridToPix->DirectPix (all four routines, in the slow set) train, are evaluated on the fixed
 episodes, and land in summary.json with a table and a plot."""
 
+import dataclasses
 import json
 import os
 import sys
@@ -81,9 +82,21 @@ def test_cpu_pixel_models_normalise_their_features_and_the_paper_models_do_not()
         assert spec.config(preset, "expert").net.feature_norm is False
 
 
-def test_the_paper_expert_learns_as_the_cpu_expert_and_its_pixel_routines_step_512_envs():
-    import dataclasses
+def test_cpu_gridtopix_imitates_under_teacher_forcing_and_the_rest_under_dagger():
+    from g2p_tasks import TASKS
 
+    spec = TASKS["predator_prey"]
+    for preset, schedule in (("cpu", "teacher"), ("cpu-1m", "teacher"), ("paper", "dagger")):
+        assert spec.config(preset, "gridtopix").il.schedule == schedule, preset
+        # The warm start of GridToPix->DirectPix hands PPO a student that has driven.
+        assert spec.config(preset, "gridtopix_then_directpix").il.schedule == "dagger", preset
+    # Only the schedule differs from the preset's DAgger config.
+    cfg = spec.config("cpu-1m", "gridtopix")
+    dagger = spec.config("cpu-1m", "gridtopix_then_directpix").il
+    assert cfg.il == dataclasses.replace(dagger, schedule="teacher")
+
+
+def test_the_paper_expert_learns_as_the_cpu_expert_and_its_pixel_routines_step_512_envs():
     from g2p_tasks import TASKS
 
     spec = TASKS["predator_prey"]

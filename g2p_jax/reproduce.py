@@ -160,10 +160,22 @@ class SeedStatus:
         return self.chunk == self.chunks
 
 
+def training_differences(stored: dict, wanted: dict) -> list[str]:
+    """:func:`~g2p_jax.runner.config_differences` of two normalised configs, less
+    ``eval_fracs`` where the stored run was evaluated at every point ``wanted`` asks for (and
+    at more): an evaluation draws its own key (the seed + 1, folded with the chunk) and leaves
+    the training as it is, so such a run is the plan's run with extra evaluations."""
+    differ = config_differences(stored, wanted)
+    if set(wanted.get("eval_fracs") or ()) <= set(stored.get("eval_fracs") or ()):
+        differ = [d for d in differ if not d.startswith("eval_fracs:")]
+    return differ
+
+
 def _finished_in_results(cell: Cell, seed: int, results: str, cfg: TrainConfig
                          ) -> float | None:
     """The seconds of ``cell``'s run of ``seed`` when the results hold it finished with the
-    plan's config ``cfg`` (its metrics reach the last chunk, its recorded config is ``cfg``)
+    plan's config ``cfg`` (its metrics reach the last chunk, its recorded config is ``cfg``,
+    evaluated at the plan's points or more: :func:`training_differences`)
     and, for a teacher, with its exported policy, so that a clone without the run's
     checkpoints need not train it again; None otherwise."""
     where, name = os.path.join(results, cell.path), cell.name(seed)
@@ -172,7 +184,7 @@ def _finished_in_results(cell: Cell, seed: int, results: str, cfg: TrainConfig
             stored = normalized_config(TrainConfig.from_dict(json.load(f)["train"]))
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    if config_differences(stored, normalized_config(cfg)):
+    if training_differences(stored, normalized_config(cfg)):
         return None
     if (cell.routine == cell.spec.teacher_routine
             and not os.path.isdir(policy_export_dir(where, name))):

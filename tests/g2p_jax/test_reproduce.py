@@ -21,6 +21,7 @@ from g2p_jax.reproduce import (
     make_plan,
     reproduce,
     seed_groups,
+    seed_status,
     seeds_table,
 )
 from g2p_jax.stats import difference_ci, mean_ci, t95
@@ -139,6 +140,39 @@ def test_a_run_of_another_config_is_refused_before_any_compute(tmp_path):
                        r"plan's \(ppo.lr: 0.01 -> 0.00025"):
         reproduce({"toy": spec}, "test", (0, 1), results, runs, progress=False)
     assert not os.path.exists(os.path.join(runs, "toy/test/len8/terminal/grid_rl/seed0"))
+
+
+def test_a_recorded_run_with_more_evaluation_points_is_the_plans_and_trained_alike(tmp_path):
+    spec = _spec({"test": SCALE["test"][:1]})
+    results, runs = str(tmp_path / "results"), str(tmp_path / "runs")
+    base = ["--routine", "grid_rl", "--results", results, "--runs", runs, "--no-progress"]
+    # Seed 0: the plan's points (0.1 and 1.0) and two more; seed 1: without the plan's 0.1.
+    experiment.main(spec, base + ["--seed", "0", "--set", "eval_fracs=0.1,0.5,0.8,1.0"])
+    experiment.main(spec, base + ["--seed", "1", "--set", "eval_fracs=0.5,1.0"])
+    shutil.rmtree(runs)  # a clone: what the results hold
+    cell = make_plan({"toy": spec}, "test", (0, 1), routines=["grid_rl"])[0]
+    assert seed_status(cell, 0, results, runs).finished
+    assert not seed_status(cell, 1, results, runs).finished
+    # The plan's own run of seed 0 trains to the same records and scores the same at the
+    # points both evaluated: the extra evaluations changed nothing in the training.
+    plain = str(tmp_path / "plain")
+    experiment.main(spec, ["--routine", "grid_rl", "--seed", "0", "--results", plain,
+                           "--runs", str(tmp_path / "plain-runs"), "--no-progress"])
+
+    def records(root):
+        path = os.path.join(root, "toy/test/len8/terminal/grid_rl.metrics.jsonl")
+        with open(path) as f:
+            rows = [json.loads(line) for line in f]
+        timing = ("seconds", "steps_per_second")
+        return ([{k: v for k, v in r.items() if k not in timing} for r in rows
+                 if r["kind"] == "train"],
+                {r["frac"]: {k: v for k, v in r.items() if k not in timing} for r in rows
+                 if r["kind"] == "eval"})
+
+    (train_extra, evals_extra), (train_plain, evals_plain) = records(results), records(plain)
+    assert train_extra == train_plain
+    assert sorted(evals_extra) == [0.1, 0.5, 0.8, 1.0] and sorted(evals_plain) == [0.1, 1.0]
+    assert all(evals_extra[f] == evals_plain[f] for f in (0.1, 1.0))
 
 
 def test_routines_select_cells_and_a_missing_teacher_is_refused_first(tmp_path):

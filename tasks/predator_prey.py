@@ -1,9 +1,9 @@
 """Visual predator-prey (MPE simple_tag on MJX), declared: n predators (``--n``) on the n3
 world of :mod:`g2p_envs.predator_prey` with each preset's image size, the paper's feed-forward
 learners (the cpu presets' pixel models add a GRU, and their GridToPix imitates under teacher
-forcing), the grid expert, GridToPix,
-GridToPix->DirectPix and DirectPix, and the team's episode reward (the sum over predators, the
-paper's measure) beside one predator's and the collisions."""
+forcing), the grid expert, GridToPix, GridToPix->DirectPix and DirectPix, and the team's
+episode reward (the sum over predators, the paper's measure) beside one predator's and the
+collisions."""
 
 from __future__ import annotations
 

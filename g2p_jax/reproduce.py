@@ -165,10 +165,9 @@ def training_differences(stored: dict, wanted: dict) -> list[str]:
     ``eval_fracs`` where the stored run was evaluated at every point ``wanted`` asks for (and
     at more): an evaluation draws its own key (the seed + 1, folded with the chunk) and leaves
     the training as it is, so such a run is the plan's run with extra evaluations."""
-    differ = config_differences(stored, wanted)
     if set(wanted.get("eval_fracs") or ()) <= set(stored.get("eval_fracs") or ()):
-        differ = [d for d in differ if not d.startswith("eval_fracs:")]
-    return differ
+        stored = {**stored, "eval_fracs": wanted.get("eval_fracs")}
+    return config_differences(stored, wanted)
 
 
 def _finished_in_results(cell: Cell, seed: int, results: str, cfg: TrainConfig

@@ -114,8 +114,8 @@ def main(tasks: Mapping[str, TaskSpec], argv: list[str] | None = None) -> list[d
     """Runs the command line ``argv`` (default ``sys.argv[1:]``) over the registered ``tasks``;
     prints one table per policy and returns ``[{"policy", "task", "settings", "step", "split",
     "episodes", "key", "device", "processor", "world_differences", "scores": {actions:
-    {metric: mean}}}]``. Every
-    policy is loaded and checked before any env is built; a problem exits with one line."""
+    {metric: mean}}}]``. Every policy is loaded and checked before any env is built; a problem
+    exits with one line."""
     args = parse_args(argv)
     if args.out and not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
         raise SystemExit(f"--out {args.out}: its folder does not exist")

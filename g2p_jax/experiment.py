@@ -420,14 +420,20 @@ def record_run(
 ) -> dict | None:
     """The recording half of :func:`run_and_record`, for a run that :func:`g2p_jax.runner.run`
     (or :func:`g2p_jax.runner.run_seeds`) left in ``run_dir`` with evaluations ``evals``:
-    copies its metrics and config into ``results_dir`` and, when it has finished, writes its
+    copies its metrics and config into ``results_dir`` (an unfinished run only where
+    ``summary`` records no finished run of that name) and, when it has finished, writes its
     ``summary.json`` entry, the table and the plot (the arguments are
     :func:`run_and_record`'s). Returns ``evals``, or None for an unfinished run."""
     routine = name or cfg.routine
     names = dict(metrics) if isinstance(metrics, Mapping) else {m: m for m in metrics}
-    for file in ("metrics.jsonl", "config.json"):
-        shutil.copy(os.path.join(run_dir, file), os.path.join(results_dir, f"{routine}.{file}"))
-    if latest_step(os.path.join(run_dir, "checkpoints")) != cfg.num_chunks:
+    finished = latest_step(os.path.join(run_dir, "checkpoints")) == cfg.num_chunks
+    # An unfinished retrain of a recorded run (a teacher trained again for its policy export)
+    # leaves the recorded run's files alone until it finishes.
+    if finished or routine not in summary["routines"]:
+        for file in ("metrics.jsonl", "config.json"):
+            shutil.copy(os.path.join(run_dir, file),
+                        os.path.join(results_dir, f"{routine}.{file}"))
+    if not finished:
         print(f"{routine}: stopped early; not recorded in summary.json", file=sys.stderr)
         return None
     with open(os.path.join(run_dir, "metrics.jsonl")) as f:

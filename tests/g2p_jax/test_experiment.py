@@ -2,6 +2,7 @@
 host processor a summary entry names."""
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -81,3 +82,40 @@ def test_the_processor_names_the_model_and_its_widest_vector_extension(tmp_path)
     assert experiment.processor_name(str(info)) == "Some CPU"
     assert experiment.processor_name(str(tmp_path / "missing")) == (
         platform.processor() or platform.machine())
+
+
+def _run_dir(path, lines: int) -> str:
+    """A run folder as the runner leaves it: ``lines`` metrics records, a config, no checkpoint
+    of the last chunk."""
+    os.makedirs(path)
+    with open(os.path.join(path, "metrics.jsonl"), "w") as f:
+        f.writelines(json.dumps({"kind": "train", "chunk": i, "seconds": 1.0}) + "\n"
+                     for i in range(lines))
+    with open(os.path.join(path, "config.json"), "w") as f:
+        json.dump({"run": lines}, f)
+    return path
+
+
+def test_an_unfinished_retrain_leaves_the_recorded_runs_files_alone(tmp_path, capsys):
+    cfg = TASKS["pointnav"].config("test", "expert")
+    results = str(tmp_path / "results")
+    os.makedirs(results)
+    recorded = {"metrics.jsonl": '{"kind": "eval", "chunk": 19}\n', "config.json": "{}"}
+    for file, text in recorded.items():
+        with open(os.path.join(results, f"expert.{file}"), "w") as f:
+            f.write(text)
+    summary = {"routines": {"expert": {"@100%": {"spl": 0.5}}}}
+    partial = _run_dir(str(tmp_path / "runs" / "expert"), lines=3)
+    args = dict(command="x", metrics=("spl",), table=None)
+    assert experiment.record_run(cfg, {}, summary, results, partial, **args) is None
+    assert "expert: stopped early" in capsys.readouterr().err
+    for file, text in recorded.items():
+        with open(os.path.join(results, f"expert.{file}")) as f:
+            assert f.read() == text
+    # A routine with nothing recorded keeps its unfinished run's metrics, so nothing is lost.
+    fresh = _run_dir(str(tmp_path / "runs" / "gridtopix"), lines=2)
+    gridtopix = dataclasses.replace(cfg, routine="gridtopix")
+    assert experiment.record_run(gridtopix, {}, summary, results, fresh, **args) is None
+    with open(os.path.join(results, "gridtopix.metrics.jsonl")) as f:
+        assert len(f.readlines()) == 2
+    assert summary == {"routines": {"expert": {"@100%": {"spl": 0.5}}}}

@@ -220,6 +220,51 @@ def test_each_predator_sees_itself_in_its_own_colour():
     assert not np.array_equal(img[0], img[1])
 
 
+def _painted_by_hand(e: PredatorPrey, s) -> np.ndarray:
+    """uint8[n, S, S, 3]: every pixel of every predator's image, by a loop over pixels and
+    discs (arena square, then landmarks, prey and predators, the last covering disc on top)."""
+    cfg, n = e.cfg, e.cfg.num_predators
+    size, ex = cfg.image_size, cfg.view_extent
+    half = ex / size
+    sizes = np.asarray(e.physics.sizes)
+    discs = ([(xy, cfg.landmark_size, "landmark") for xy in np.asarray(s.landmarks)]
+             + [(np.asarray(s.pos[k]), sizes[k], "prey") for k in range(n, len(sizes))]
+             + [(np.asarray(s.pos[k]), sizes[k], k) for k in range(n)])
+    out = np.zeros((n, size, size, 3), np.uint8)
+    for row in range(size):
+        for col in range(size):
+            # The docstring's pixel centres, in the renderer's float32 (a centre may fall on
+            # the arena's edge, where float64 would round the other way).
+            f = np.float32
+            x = f(-ex) + (f(col) + f(0.5)) * f(2 * ex / size)
+            y = f(ex) - (f(row) + f(0.5)) * f(2 * ex / size)
+            inside = abs(x) <= cfg.spawn_range and abs(y) <= cfg.spawn_range
+            base = COLOURS["arena"] if inside else COLOURS["background"]
+            top = None
+            for xy, radius, kind in discs:
+                if (x - xy[0]) ** 2 + (y - xy[1]) ** 2 <= (radius + half) ** 2:
+                    top = kind
+            for i in range(n):
+                if top is None:
+                    out[i, row, col] = base
+                elif isinstance(top, str):
+                    out[i, row, col] = COLOURS[top]
+                else:
+                    out[i, row, col] = COLOURS["self" if top == i else "predator"]
+    return out
+
+
+def test_images_match_a_pixel_by_pixel_painting_at_n6():
+    # Crowded random worlds (discs overlapping one another and the arena's edge): each
+    # predator's image is the hand-painted one, pixel for pixel.
+    e = PredatorPrey(dataclasses.replace(PRESETS["n6"], image_size=24))
+    for seed in range(3):
+        s, _ = e.reset(jax.random.PRNGKey(seed), e.default_params)
+        s = s.replace(pos=s.pos * 0.3)  # pack the discs together so that they overlap
+        img = np.asarray(jax.jit(e.images)(s))
+        np.testing.assert_array_equal(img, _painted_by_hand(e, s))
+
+
 def test_raster_draws_discs_with_the_right_extent():
     bg = jnp.zeros((40, 40, 3), jnp.uint8)
     out = raster.draw_discs(jnp.array([[0.0, 0.0]]), jnp.array([0.5]),

@@ -40,7 +40,7 @@ from g2p_jax.overrides import override_all
 from g2p_jax.parallel import make_mesh
 from g2p_jax.rollout import Teacher, oracle_teacher, policy_teacher
 from g2p_jax.routines import TrainConfig
-from g2p_jax.runner import dumps, run
+from g2p_jax.runner import dumps, run, strict_json
 from g2p_jax.tasks import HEADLINE_FRACS, TaskSpec
 
 
@@ -423,7 +423,10 @@ def record_run(
     copies its metrics and config into ``results_dir`` (an unfinished run only where
     ``summary`` records no finished run of that name) and, when it has finished, writes its
     ``summary.json`` entry, the table and the plot (the arguments are
-    :func:`run_and_record`'s). Returns ``evals``, or None for an unfinished run."""
+    :func:`run_and_record`'s). A finished run that replaces a recorded one of the same name
+    with other evaluations (a teacher trained again for its policy export, on another
+    processor) sets its students aside (:func:`set_aside_students`). Returns ``evals``, or
+    None for an unfinished run."""
     routine = name or cfg.routine
     names = dict(metrics) if isinstance(metrics, Mapping) else {m: m for m in metrics}
     finished = latest_step(os.path.join(run_dir, "checkpoints")) == cfg.num_chunks
@@ -438,6 +441,7 @@ def record_run(
         return None
     with open(os.path.join(run_dir, "metrics.jsonl")) as f:
         seconds = sum(json.loads(line)["seconds"] for line in f if line.strip())
+    earlier = summary["routines"].get(routine)
     summary["routines"][routine] = {
         **{label: {metric: ev[key] for metric, key in names.items()}
            for label, ev in evals.items() if label in HEADLINE_FRACS},
@@ -458,6 +462,13 @@ def record_run(
             shutil.rmtree(out)
         export_policy(run_dir, out)
     _merge_from_disk(summary, os.path.join(results_dir, "summary.json"), keep=routine)
+    if earlier is not None and earlier.get("evals") != strict_json(evals):
+        set_aside_students(summary, results_dir, routine, run_dir,
+                           f"its teacher {routine} was trained again and evaluates otherwise "
+                           f"(@100%: {_brief(earlier.get('@100%'))} before, "
+                           f"{_brief(summary['routines'][routine].get('@100%'))} now; "
+                           f"processor then {earlier.get('processor', 'not recorded')}, now "
+                           f"{processor_name()})")
     write_json_atomic(os.path.join(results_dir, "summary.json"), summary)
     if table is not None:
         with open(os.path.join(results_dir, "table.md"), "w") as f:
@@ -475,6 +486,45 @@ def record_run(
         plot_learning_curves(results_dir, os.path.join(results_dir, "learning_curves.png"),
                              title=title, **plot)
     return evals
+
+
+def teaches(teacher_path: str | None, results_dir: str, routine: str, run_dir: str) -> bool:
+    """Whether a summary entry's ``teacher`` path names the run ``run_dir`` recorded as
+    ``routine`` in ``results_dir``, or the policy it exported there (paths compared by their
+    last folders, so a run recorded from another checkout or runs root still matches)."""
+    if not teacher_path:
+        return False
+    parts = os.path.normpath(teacher_path).split(os.sep)
+    run_parts = os.path.normpath(run_dir).split(os.sep)
+    export_parts = os.path.normpath(policy_export_dir(results_dir, routine)).split(os.sep)
+    return parts[-3:] == run_parts[-3:] or parts[-2:] == export_parts[-2:]
+
+
+def set_aside_students(summary: dict, results_dir: str, routine: str, run_dir: str,
+                       reason: str) -> list[str]:
+    """Moves the entries of ``summary`` whose teacher is ``routine``'s run (:func:`teaches`)
+    from ``summary["routines"]`` to ``summary["stale"]``, each with ``reason``, and their
+    metrics and config files into ``results_dir/stale/``: a student of a teacher that was
+    trained again with other numbers no longer belongs beside it in a table (a CPU run's
+    rounding, and so its trajectory, depends on the processor's instruction set), and a
+    reproduction trains it again. Returns the names set aside."""
+    names = [name for name, entry in summary["routines"].items()
+             if name != routine and teaches(entry.get("teacher"), results_dir, routine, run_dir)]
+    for name in names:
+        summary.setdefault("stale", {})[name] = {**summary["routines"].pop(name),
+                                                 "stale": reason}
+        os.makedirs(os.path.join(results_dir, "stale"), exist_ok=True)
+        for file in ("metrics.jsonl", "config.json"):
+            path = os.path.join(results_dir, f"{name}.{file}")
+            if os.path.exists(path):
+                os.replace(path, os.path.join(results_dir, "stale", f"{name}.{file}"))
+        print(f"{name}: set aside into {os.path.join(results_dir, 'stale')}: {reason}",
+              file=sys.stderr)
+    return names
+
+
+def _brief(point: Mapping[str, float] | None) -> str:
+    return ", ".join(f"{k} {_number(v)}" for k, v in (point or {}).items()) or "-"
 
 
 def _number(value: Any) -> str:

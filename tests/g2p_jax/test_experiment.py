@@ -119,3 +119,56 @@ def test_an_unfinished_retrain_leaves_the_recorded_runs_files_alone(tmp_path, ca
     with open(os.path.join(results, "gridtopix.metrics.jsonl")) as f:
         assert len(f.readlines()) == 2
     assert summary == {"routines": {"expert": {"@100%": {"spl": 0.5}}}}
+
+
+def test_a_teacher_trained_again_with_other_numbers_sets_its_students_aside(
+        tmp_path, monkeypatch, capsys):
+    cfg = TASKS["pointnav"].config("test", "expert")
+    monkeypatch.setattr(experiment, "latest_step", lambda _: cfg.num_chunks)  # finished
+    results = str(tmp_path / "results" / "pointnav" / "test" / "terminal")
+    run_dir = _run_dir(str(tmp_path / "runs" / "pointnav" / "test" / "terminal" / "expert"
+                           / "seed0"), lines=2)
+    recorded = {"@100%": {"spl": 0.5}}
+    students = {  # name: its teacher, as runs from other checkouts and clones record it
+        "gridtopix": "/elsewhere/runs/pointnav/test/terminal/expert/seed0",
+        "gridtopix_then_directpix": "results/pointnav/test/terminal/expert.policy",
+        "gridtopix.seed1": "runs/pointnav/test/terminal/expert/seed1",
+        "directpix": None,
+    }
+    summary = {"routines": {
+        "expert": {**recorded, "evals": recorded},
+        **{name: {"@100%": {"spl": 0.1}, "teacher": t} for name, t in students.items()}}}
+    os.makedirs(results)
+    for name in ["expert", *students]:
+        for file in ("metrics.jsonl", "config.json"):
+            with open(os.path.join(results, f"{name}.{file}"), "w") as f:
+                f.write(name)
+    with open(os.path.join(results, "summary.json"), "w") as f:
+        json.dump(summary, f)
+    args = dict(command="x", metrics=("spl",), table=None)
+
+    # Trained again to the same numbers: nothing moves.
+    experiment.record_run(cfg, recorded, experiment.load_summary(results, "x"), results,
+                          run_dir, **args)
+    on_disk = experiment.read_summary(os.path.join(results, "summary.json"))
+    assert set(on_disk["routines"]) == {"expert", *students} and "stale" not in on_disk
+
+    # Trained again to other numbers: the two students of this run (its folder, its export)
+    # leave the table with their files; the other teacher's student and DirectPix stay.
+    here = experiment.processor_name()  # what the first retrain recorded
+    monkeypatch.setattr(experiment, "processor_name", lambda: "Other CPU, avx512f")
+    experiment.record_run(cfg, {"@100%": {"spl": 0.25}}, experiment.load_summary(results, "x"),
+                          results, run_dir, **args)
+    on_disk = experiment.read_summary(os.path.join(results, "summary.json"))
+    assert set(on_disk["routines"]) == {"expert", "gridtopix.seed1", "directpix"}
+    assert set(on_disk["stale"]) == {"gridtopix", "gridtopix_then_directpix"}
+    reason = on_disk["stale"]["gridtopix"]["stale"]
+    assert "spl 0.500 before, spl 0.250 now" in reason
+    assert f"processor then {here}, now Other CPU, avx512f" in reason
+    assert on_disk["stale"]["gridtopix"]["@100%"] == {"spl": 0.1}
+    assert sorted(os.listdir(os.path.join(results, "stale"))) == [
+        f"{name}.{file}" for name in ("gridtopix", "gridtopix_then_directpix")
+        for file in ("config.json", "metrics.jsonl")]
+    assert not os.path.exists(os.path.join(results, "gridtopix.metrics.jsonl"))
+    assert os.path.exists(os.path.join(results, "gridtopix.seed1.metrics.jsonl"))
+    assert "gridtopix: set aside" in capsys.readouterr().err

@@ -498,9 +498,9 @@ def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> s
     """Markdown of one results folder's table routines over seeds: each headline metric's
     mean ± 95% t-interval at its evaluations, the seeds, env steps, mean wall time per seed,
     the devices (in the caption, or a column where the rows differ: see
-    :func:`g2p_jax.experiment.devices_caption`) and the paper's numbers; None when no routine
-    has a finished run."""
-    rows, devices = [], []
+    :func:`g2p_jax.experiment.devices_caption`), the host processors of each row where they
+    differ, and the paper's numbers; None when no routine has a finished run."""
+    rows, devices, processors = [], [], []
     for name in spec.table_routines:
         entries = _seed_entries(summary, name, spec)
         if not entries:
@@ -517,6 +517,8 @@ def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> s
         wall = sum(e["wall_seconds"] for e in entries.values()) / len(entries)
         cells += [" / ".join(f"{s / 1e6:.2f}M" for s in sorted(steps)), f"{wall / 60:.1f} min"]
         devices.append(", ".join(sorted({e["device"] for e in entries.values()})))
+        processors.append((name, sorted({e.get("processor") or "not recorded"
+                                         for e in entries.values()})))
         rows.append(cells)
     if not rows:
         return None
@@ -531,6 +533,10 @@ def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> s
     lines = [spec.caption.format(**settings, device=device),
              "Mean ± half-width of the 95% t-interval over seeds.", "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header), *rows]
+    if len({p for _, row in processors for p in row}) > 1:
+        lines += ["", "Host processors (a CPU run's rounding, and so its trajectory, depends on "
+                  "the instruction set): " + "; ".join(f"{name}: {' and '.join(row)}"
+                                                       for name, row in processors) + "."]
     finding = finding_line(spec, summary)
     if finding:
         lines += ["", finding]

@@ -268,3 +268,27 @@ def test_a_seeds_table_whose_rows_come_from_two_devices_names_each_rows_devices(
     lines = seeds_table(spec, summary, settings).splitlines()
     assert lines[0].startswith(f"PointNav, test preset, shaped reward, {cpu};")
     assert "device" not in lines[3]
+
+
+def test_a_seeds_table_whose_runs_came_from_two_processors_names_each_rows():
+    spec = TASKS["pointnav"]
+    settings = spec.settings("test", "terminal")
+
+    def entry(seed, processor=None):
+        return {"@10%": {"spl": 0.1, "success": 0.5}, "@100%": {"spl": 0.5, "success": 1.0},
+                "env_steps": 1_000_000, "wall_seconds": 60.0, "device": "cpu", "seed": seed,
+                **({"processor": processor} if processor else {})}
+
+    summary = {"routines": {"expert": entry(0, "AMD EPYC, avx512f"),
+                            "expert.seed1": entry(1, "AMD EPYC, avx2"),
+                            "directpix": entry(0)}}
+    lines = seeds_table(spec, summary, settings).splitlines()
+    assert lines[lines.index("| directpix | 0 | 10.0 / 50.0 | 50.0 / 100.0 | 1.00M | 1.0 min "
+                             "| 0.0 / 0.1 | 0.0 / 0.2 |") + 2] == (
+        "Host processors (a CPU run's rounding, and so its trajectory, depends on the "
+        "instruction set): expert: AMD EPYC, avx2 and AMD EPYC, avx512f; directpix: not recorded.")
+    # One processor throughout: no such line.
+    for e in summary["routines"].values():
+        e["processor"] = "AMD EPYC, avx2"
+    assert not any(line.startswith("Host processors") for line in
+                   seeds_table(spec, summary, settings).splitlines())

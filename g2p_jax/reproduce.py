@@ -498,8 +498,8 @@ def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> s
     """Markdown of one results folder's table routines over seeds: each headline metric's
     mean ± 95% t-interval at its evaluations, the seeds, env steps, mean wall time per seed,
     the devices (in the caption, or a column where the rows differ: see
-    :func:`g2p_jax.experiment.devices_caption`), the host processors of each row where they
-    differ, and the paper's numbers; None when no routine has a finished run."""
+    :func:`g2p_jax.experiment.devices_caption`), the host processors of each row's CPU runs where
+    they differ, and the paper's numbers; None when no routine has a finished run."""
     rows, devices, processors = [], [], []
     for name in spec.table_routines:
         entries = _seed_entries(summary, name, spec)
@@ -517,8 +517,11 @@ def seeds_table(spec: TaskSpec, summary: dict, settings: Mapping[str, Any]) -> s
         wall = sum(e["wall_seconds"] for e in entries.values()) / len(entries)
         cells += [" / ".join(f"{s / 1e6:.2f}M" for s in sorted(steps)), f"{wall / 60:.1f} min"]
         devices.append(", ".join(sorted({e["device"] for e in entries.values()})))
-        processors.append((name, sorted({e.get("processor") or "not recorded"
-                                         for e in entries.values()})))
+        # Only a CPU run's trajectory follows its host's instruction set.
+        cpu = [e for e in entries.values() if e["device"].startswith("cpu")]
+        if cpu:
+            processors.append((name, sorted({e.get("processor") or "not recorded"
+                                             for e in cpu})))
         rows.append(cells)
     if not rows:
         return None

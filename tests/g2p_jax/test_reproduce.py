@@ -292,3 +292,13 @@ def test_a_seeds_table_whose_runs_came_from_two_processors_names_each_rows():
         e["processor"] = "AMD EPYC, avx2"
     assert not any(line.startswith("Host processors") for line in
                    seeds_table(spec, summary, settings).splitlines())
+    # A GPU run's host processor is not a CPU run's rounding: not counted, and not named.
+    summary["routines"]["directpix.seed1"] = {**entry(1, "Intel Xeon, avx512f"),
+                                              "device": "gpu NVIDIA H200"}
+    assert not any(line.startswith("Host processors") for line in
+                   seeds_table(spec, summary, settings).splitlines())
+    summary["routines"]["directpix"]["processor"] = "Intel Xeon, avx512f"
+    lines = seeds_table(spec, summary, settings).splitlines()
+    assert [line for line in lines if line.startswith("Host processors")] == [
+        "Host processors (a CPU run's rounding, and so its trajectory, depends on the "
+        "instruction set): expert: AMD EPYC, avx2; directpix: Intel Xeon, avx512f."]

@@ -278,9 +278,12 @@ def plan_lines(cells: Sequence[Cell], statuses: Sequence[Mapping[int, SeedStatus
     known = [e for e in estimates if e is not None]
     unknown = sum(1 for e, st in zip(estimates, statuses, strict=True)
                   if e is None and not all(s.finished for s in st.values()))
-    total = f"about {_duration(sum(known))} left"
-    if unknown:
-        total += f", and {unknown} cells with no earlier run to estimate from"
+    if not known and unknown:
+        total = f"time left unknown ({unknown} cells with no earlier run to estimate from)"
+    else:
+        total = f"about {_duration(sum(known))} left"
+        if unknown:
+            total += f", and {unknown} cells with no earlier run to estimate from"
     lines.append(f"{runs} runs, {finished} finished; {total} (seeds one after another, from "
                  "earlier runs' times)")
     return lines

@@ -19,6 +19,7 @@ from g2p_jax.reproduce import (
     finding_line,
     group_mesh,
     make_plan,
+    plan_lines,
     reproduce,
     seed_groups,
     seed_status,
@@ -67,6 +68,23 @@ def test_the_plan_covers_every_variant_reward_and_table_routine():
         assert spec.table_routines[0] == spec.teacher_routine
         assert {"gridtopix", "directpix"} <= set(spec.table_routines)
     assert [v["n"] for v in TASKS["predator_prey"].variants("cpu")] == [3, 6]
+
+
+def test_the_plan_says_when_the_time_left_is_unknown():
+    from types import SimpleNamespace
+
+    cells = [SimpleNamespace(path=f"toy/{r}", routine="student") for r in ("a", "b")]
+    done, todo = SeedStatus(10, 10, True, 600.0), SeedStatus(4, 10, False, 240.0)
+    statuses = [{0: done, 1: todo}, {0: SeedStatus(0, 10, False, 0.0)}]
+    lines = plan_lines(cells, statuses, [360.0, None])
+    assert lines == ["  toy/a/student: seed 0 10/10, seed 1 4/10 (about 6 min left)",
+                     "  toy/b/student: seed 0 0/10 (about ? left)",
+                     "3 runs, 1 finished; about 6 min left, and 1 cells with no earlier run to "
+                     "estimate from (seeds one after another, from earlier runs' times)"]
+    # No cell with an estimate: the total does not read as no time at all.
+    assert plan_lines(cells[1:], statuses[1:], [None])[-1] == (
+        "1 runs, 0 finished; time left unknown (1 cells with no earlier run to estimate from) "
+        "(seeds one after another, from earlier runs' times)")
 
 
 def test_seeds_group_when_they_can_resume_together():

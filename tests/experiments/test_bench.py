@@ -173,9 +173,11 @@ def test_profile_puts_the_env_steps_cost_in_collect_not_learn():
     fast, slow = (
         bench.profile_update(trainer, state, env.default_params.replace(work=jnp.int32(work)),
                              None, repeats=3, pieces=pieces)
-        for work in (0, 40)
+        for work in (0, 400)
     )
     extra = slow["collect_s"] - fast["collect_s"]
+    # 400 matmuls a step make the extra cost dwarf timer noise on any CPU; the relative check
+    # is the claim, the absolute floor only keeps it from passing on noise.
     assert extra > 0.02 and slow["collect_s"] > 3 * fast["collect_s"]
     # Learning never steps the env; the whole update pays for the steps it collects.
     assert slow["learn_s"] - fast["learn_s"] < 0.25 * extra

@@ -93,6 +93,11 @@ class NetConfig:
             agents' replies).
         comm_symbols, comm_size: the vocabulary size and symbol embedding width of
             ``"talk_reply"``.
+        component_init_scale: gain of the orthogonal init of a joint policy's component
+            logits. The default 0.01 (the usual small policy-head init) starts every
+            component at nearly the same marginals; a mixture's components then receive
+            nearly the same gradients and separate only slowly, so the mixture acts like one
+            product of marginals until they do.
         cell_embedding: > 0: the image is a grid of binary cell vectors (``[N, H, W, C]``),
             each cell embedded as the mean of the embeddings (``C x cell_embedding``) of its
             set channels before the convs (cordial-sync's grid agents); 0: the image as it is.
@@ -121,6 +126,7 @@ class NetConfig:
     comm: str = "mean"
     comm_symbols: int = 2
     comm_size: int = 16
+    component_init_scale: float = 0.01
     cell_embedding: int = 0
     feature_norm: bool = False
 
@@ -142,6 +148,8 @@ class NetConfig:
             raise ValueError("cell_embedding needs a conv encoder and must be >= 0")
         if self.mixture_components < 1:
             raise ValueError(f"mixture_components must be >= 1, got {self.mixture_components}")
+        if not self.component_init_scale > 0:
+            raise ValueError(f"component_init_scale must be > 0, got {self.component_init_scale}")
         if self.encode_chunks < 1:
             raise ValueError(f"encode_chunks must be >= 1, got {self.encode_chunks}")
         if self.action_bias is not None and len(self.action_bias) != self.num_actions:
@@ -635,7 +643,7 @@ class JointActorCritic(_Trunk):
             self.reply = _Speaker(cfg.comm_symbols, cfg.comm_size)
             self.mixture_mlp = MLPEncoder((64, 64))
         self.components = nn.Dense(
-            k * cfg.num_actions, kernel_init=nn.initializers.orthogonal(0.01),
+            k * cfg.num_actions, kernel_init=nn.initializers.orthogonal(cfg.component_init_scale),
             bias_init=self._actor_bias(k),
         )
         self.mixture = nn.Dense(k, kernel_init=nn.initializers.orthogonal(0.01))

@@ -3,6 +3,7 @@ mixture of marginals that learns a coordination task a product of marginals cann
 LSTM cores), the GridToPix distillation of such a joint teacher, and ``jit(vmap(train))`` over
 seeds against separate runs."""
 
+import dataclasses
 import functools
 
 import chex
@@ -109,6 +110,28 @@ def test_one_mixture_component_is_a_product_of_marginals():
     np.testing.assert_allclose(joint, m[:, 0, :, None] * m[:, 1, None, :], atol=1e-6)
     assert joint.max() > 0.3  # far from uniform (1/9), so the check is not trivial
 
+
+
+def _component_kernel(weights):
+    found = [x for path, x in jax.tree_util.tree_leaves_with_path(weights)
+             if "components" in jax.tree_util.keystr(path)
+             and "kernel" in jax.tree_util.keystr(path)]
+    assert len(found) == 1
+    return np.asarray(found[0])
+
+
+def test_the_component_init_scale_is_the_gain_of_the_component_logits_init():
+    env = _env()
+    spec = env.observation_spec("grid", env.default_params)
+    kernels = {}
+    for scale in (0.01, 1.0):
+        net = JointActorCritic(dataclasses.replace(_net(K), component_init_scale=scale))
+        kernels[scale] = _component_kernel(init_params(net, jax.random.PRNGKey(3), spec))
+    # The same orthogonal matrix times the gain: a hundred times further apart at 1.0.
+    np.testing.assert_allclose(kernels[1.0], 100.0 * kernels[0.01], rtol=1e-5, atol=1e-7)
+    assert np.abs(kernels[1.0]).max() > 0.1
+    with pytest.raises(ValueError, match="component_init_scale must be > 0"):
+        dataclasses.replace(_net(K), component_init_scale=0.0)
 
 @pytest.mark.slow
 @pytest.mark.parametrize("core", ["gru", "lstm"])

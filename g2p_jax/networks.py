@@ -95,9 +95,9 @@ class NetConfig:
             ``"talk_reply"``.
         component_init_scale: gain of the orthogonal init of a joint policy's component
             logits. The default 0.01 (the usual small policy-head init) starts every
-            component at nearly the same marginals; a mixture's components then receive
-            nearly the same gradients and separate only slowly, so the mixture acts like one
-            product of marginals until they do.
+            component at nearly the same marginals, so they receive nearly the same gradients
+            and separate slowly (FurnMove's CORDIAL loss falls in steps:
+            results/furnmove/README.md).
         cell_embedding: > 0: the image is a grid of binary cell vectors (``[N, H, W, C]``),
             each cell embedded as the mean of the embeddings (``C x cell_embedding``) of its
             set channels before the convs (cordial-sync's grid agents); 0: the image as it is.

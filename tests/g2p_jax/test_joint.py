@@ -111,7 +111,6 @@ def test_one_mixture_component_is_a_product_of_marginals():
     assert joint.max() > 0.3  # far from uniform (1/9), so the check is not trivial
 
 
-
 def _component_kernel(weights):
     found = [x for path, x in jax.tree_util.tree_leaves_with_path(weights)
              if "components" in jax.tree_util.keystr(path)

@@ -132,6 +132,7 @@ def test_the_component_init_scale_is_the_gain_of_the_component_logits_init():
     with pytest.raises(ValueError, match="component_init_scale must be > 0"):
         dataclasses.replace(_net(K), component_init_scale=0.0)
 
+
 @pytest.mark.slow
 @pytest.mark.parametrize("core", ["gru", "lstm"])
 def test_a_mixture_of_marginals_learns_the_coordination_a_product_cannot(core):

@@ -96,8 +96,8 @@ class NetConfig:
         component_init_scale: gain of the orthogonal init of a joint policy's component
             logits. The default 0.01 (the usual small policy-head init) starts every
             component at nearly the same marginals, so they receive nearly the same gradients
-            and separate slowly (FurnMove's CORDIAL loss falls in steps:
-            results/furnmove/README.md).
+            and may not separate (FurnMove's SYNC net fitted to CORDIAL alone stalls at 0.01
+            and not at 1.0 or 3.0: results/furnmove/cordial-fit/).
         cell_embedding: > 0: the image is a grid of binary cell vectors (``[N, H, W, C]``),
             each cell embedded as the mean of the embeddings (``C x cell_embedding``) of its
             set channels before the convs (cordial-sync's grid agents); 0: the image as it is.

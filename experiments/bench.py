@@ -251,7 +251,11 @@ def bench_task_profile(spec: TaskSpec, settings: dict, routine: str, updates: in
                        repeats: int, num_envs: int | None = None) -> dict:
     """:func:`profile_update` of the first phase of ``spec``'s routine ``routine`` with the
     learner preset of ``settings["preset"]`` (``num_envs`` environments, default the preset's),
-    on the task built from ``settings``: where a training update's time goes for that task."""
+    on the task built from ``settings``: where a training update's time goes for that task.
+
+    Adds ``step_s`` and ``step_view_s``: :func:`bench_env`'s seconds for the update's B envs
+    and T rollout steps, the env step alone and the step with the routine's view, the env's
+    part of ``collect_s`` measured apart."""
     task = spec.build_env(settings)
     env = wrap_for_training(task, spec.reward_structures[settings["reward"]])
     cfg = spec.config(settings["preset"], routine, None, 0)
@@ -262,8 +266,17 @@ def bench_task_profile(spec: TaskSpec, settings: dict, routine: str, updates: in
     teacher_net = spec.config(settings["preset"], spec.teacher_routine, None, 0).net
     trainer, state, env_params, teacher_params = make_trainer(cfg, env, task.default_params,
                                                               teacher_net)
-    return {"view": cfg.view, "compute_dtype": cfg.net.compute_dtype,
-            **profile_update(trainer, state, env_params, teacher_params, repeats)}
+    row = {"view": cfg.view, "compute_dtype": cfg.net.compute_dtype,
+           **profile_update(trainer, state, env_params, teacher_params, repeats)}
+    # The env's share of the rollout: the same B envs and T steps with random actions, the
+    # step alone (for the MJX tasks, the physics with the game's rules) and the step with the
+    # routine's view, each its own jitted scan, as bench_env times them.
+    structure = spec.reward_structures[settings["reward"]]
+    for key, view in (("step", None), ("step_view", cfg.view)):
+        timed = bench_env(task, view, cfg.num_envs, cfg.rollout_len, repeats, structure)
+        row[f"{key}_s"] = timed["median_s"]
+        row["pieces"][key] = timed
+    return row
 
 
 def bench_train(task: PointNav, routine: str, preset: TrainPreset, num_envs: int,

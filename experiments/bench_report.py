@@ -207,8 +207,36 @@ def cost_lines(rows: list[dict]) -> list[str]:
     return lines + [""]
 
 
+def env_share_lines(rows: list[dict]) -> list[str]:
+    """The env's part of the rollout, for profile rows that timed it (``step_s``): the
+    update's envs and steps with random actions, the step alone and the step with the
+    routine's view, each as seconds and as a share of ``collect``. Empty where no row did."""
+    rows = [r for r in rows if "step_s" in r]
+    if not rows:
+        return []
+    lines = ["## The env inside the rollout", "",
+             "The update's envs and rollout steps run alone with random actions, each in its "
+             "own jitted scan: the env step (dynamics, rules and rewards; for the MJX tasks the "
+             "physics) and the step with the routine's view, beside `collect`, the whole "
+             "rollout with the policy (and teacher) forwards. Shares are of `collect`.", "",
+             "| routine | view | envs x steps | collect s | step s | step + view s | step | "
+             "step + view |", "|" + "---|" * 8]
+    for r in rows:
+        c = r["collect_s"]
+        lines.append(
+            f"| {r['routine']} | {r['view']} | {r['num_envs']:,} x {r['rollout_len']} | "
+            f"{c:.4f} | {r['step_s']:.4f} | {r['step_view_s']:.4f} | {r['step_s'] / c:.0%} | "
+            f"{r['step_view_s'] / c:.0%} |")
+    return lines + [""]
+
+
+def profile_and_env_lines(rows: list[dict]) -> list[str]:
+    """:func:`profile_lines`, then :func:`env_share_lines` where the rows timed the env."""
+    return profile_lines(rows) + env_share_lines(rows)
+
+
 SECTIONS = {"env": env_lines, "mpe": mpe_lines, "train": train_lines,
-            "profile": profile_lines, "cost": cost_lines}
+            "profile": profile_and_env_lines, "cost": cost_lines}
 
 
 def markdown(report: dict) -> str:

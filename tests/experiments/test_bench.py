@@ -230,6 +230,26 @@ def test_profile_rows_show_each_piece_as_a_share_of_the_update():
     assert table[2].endswith("| 6 | 1.000 | 30% | 60% | 90% | 40% | 2.000 | - | 9.0 | - | - |")
 
 
+def test_profile_rows_that_timed_the_env_get_its_share_of_collect():
+    base = {"compute_dtype": "float32", "num_envs": 2, "rollout_len": 3, "frames_per_s": 6.0,
+            "update_s": 1.0, "collect_s": 0.5, "learn_s": 0.4, "grad_s": 0.05,
+            "grads_per_update": 8}
+    rows = [{"routine": "football expert", "view": "grid", **base, "step_s": 0.1,
+             "step_view_s": 0.2},
+            {"routine": "pointnav expert", "view": "grid", **base}]  # env not timed
+    md = bench_report.markdown({"device": "d", "backend": "gpu", "jax": "0", "command": "c",
+                                "repeats": 1, "profile": rows})
+    share = md.split("## The env inside the rollout")[1]
+    table = [x for x in share.splitlines() if x.startswith("|")]
+    assert len(table) == 3 and len({x.count("|") for x in table}) == 1
+    assert table[2] == ("| football expert | grid | 2 x 3 | 0.5000 | 0.1000 | 0.2000 | 20% "
+                        "| 40% |")
+    # Reports without the env timings render as before: no such section.
+    md = bench_report.markdown({"device": "d", "backend": "gpu", "jax": "0", "command": "c",
+                                "repeats": 1, "profile": rows[1:]})
+    assert "The env inside the rollout" not in md
+
+
 @pytest.mark.parametrize("path", sorted(glob.glob(os.path.join(RESULTS, "*.json"))),
                          ids=os.path.basename)
 def test_report_renders_the_committed_results_as_they_read(path):
@@ -315,3 +335,6 @@ def test_task_profile_profiles_a_registered_routine_with_its_own_config():
     assert (row["view"], row["num_envs"], row["rollout_len"]) == ("pixels", 4, 8)
     assert row["frames_per_s"] == pytest.approx(4 * 8 / row["update_s"])
     assert row["collect_s"] > 0 and row["learn_s"] > 0 and row["grads_per_update"] >= 1
+    # The env's part of the rollout, timed apart on the same 4 envs x 8 steps.
+    assert row["step_s"] > 0 and row["step_view_s"] > 0
+    assert set(row["pieces"]) >= {"collect", "step", "step_view"}

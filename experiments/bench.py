@@ -258,12 +258,13 @@ def bench_task_profile(spec: TaskSpec, settings: dict, routine: str, updates: in
     part of ``collect_s`` measured apart."""
     task = spec.build_env(settings)
     env = wrap_for_training(task, spec.reward_structures[settings["reward"]])
-    cfg = spec.config(settings["preset"], routine, None, 0)
+    cfg = spec.config(settings["preset"], routine, None, 0, settings["reward"])
     if num_envs:
         cfg = dataclasses.replace(cfg, num_envs=num_envs)
     cfg = dataclasses.replace(
         cfg, total_steps=cfg.num_envs * cfg.rollout_len * updates * cfg.num_chunks)
-    teacher_net = spec.config(settings["preset"], spec.teacher_routine, None, 0).net
+    teacher_net = spec.config(settings["preset"], spec.teacher_routine, None, 0,
+                              settings["reward"]).net
     trainer, state, env_params, teacher_params = make_trainer(cfg, env, task.default_params,
                                                               teacher_net)
     row = {"view": cfg.view, "compute_dtype": cfg.net.compute_dtype,

@@ -176,7 +176,7 @@ def check_teacher(spec: TaskSpec, settings: Mapping[str, Any], path: str) -> Non
         raise SystemExit(f"--teacher {path}: not a loadable policy ({type(err).__name__}: "
                          f"{str(err).splitlines()[0] if str(err) else ''})") from None
     info = policy.config
-    want = spec.config(settings["preset"], spec.teacher_routine)
+    want = spec.config(settings["preset"], spec.teacher_routine, reward=settings["reward"])
     problems = []
     if info.get("task", spec.name) != spec.name:
         problems.append(f"it was trained on task {info['task']!r}, not {spec.name!r}")
@@ -250,7 +250,8 @@ def result_name(name: str, seed: int, steps: int | None) -> str:
 
 def budget_arg(spec: TaskSpec, args: argparse.Namespace, name: str) -> int | None:
     """``--steps`` when it is not the preset's budget of routine ``name`` (else None)."""
-    if args.steps is None or args.steps == spec.config(args.preset, name).total_steps:
+    if args.steps is None or args.steps == spec.config(args.preset, name,
+                                                       reward=args.reward).total_steps:
         return None
     return args.steps
 
@@ -772,7 +773,8 @@ def _main(spec: TaskSpec, argv: list[str] | None) -> dict:
     names = spec.expand(args.routine)
     try:
         configs = {name: apply_run_arguments(spec.config(args.preset, name, args.steps,
-                                                         args.seed), args) for name in names}
+                                                         args.seed, args.reward), args)
+                   for name in names}
     except ValueError as err:
         raise SystemExit(str(err)) from None
     for i, name in enumerate(names):

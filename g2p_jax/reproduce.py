@@ -84,7 +84,8 @@ class Cell:
     def config(self, seed: int) -> TrainConfig:
         args = _run_args(self.settings, seed)
         return apply_run_arguments(self.spec.config(self.settings["preset"], self.routine,
-                                                    None, seed), args)
+                                                    None, seed, self.settings["reward"]),
+                                   args)
 
     def run_dir(self, runs: str, seed: int) -> str:
         return os.path.join(runs, self.path, run_folder(self.routine, seed, None))
@@ -102,11 +103,12 @@ def _teacher_dir(cell: Cell, runs: str, results: str, seed: int) -> str:
 
 def _run_args(settings: Mapping[str, Any], seed: int, devices: int = 1) -> argparse.Namespace:
     """The experiment options of a reproduction run: the scripts' defaults, with the
-    settings' preset, this seed and ``devices`` splitting its environment batch."""
+    settings' preset and reward, this seed and ``devices`` splitting its environment batch."""
     parser = argparse.ArgumentParser()
     add_run_arguments(parser)
     return parser.parse_args(["--seed", str(seed), "--devices", str(devices)],
-                             argparse.Namespace(preset=settings["preset"]))
+                             argparse.Namespace(preset=settings["preset"],
+                                                reward=settings["reward"]))
 
 
 def group_mesh(group: Sequence[int], mesh: Mesh | None) -> Mesh | None:

@@ -178,6 +178,10 @@ class TaskSpec:
         world_presets: per ``--preset``, the world config ``make_env`` builds.
         learner_presets: per ``--preset`` (the same names), the learners' sizes, of a type the
             task's ``train_config`` and ``net_config`` read.
+        reward_learners: per preset, per reward structure, a learner preset (of the same
+            type) that replaces ``learner_presets[preset]`` for the runs with that reward, for
+            a structure that needs other learner settings than the preset's (e.g.
+            ``{"cpu": {"terminal": ...}}``); every other reward uses the preset's.
         net_config: ``(view, learner preset) -> NetConfig`` of a learner on that view.
         train_config: ``(routine name, learner preset, steps or None, seed) -> TrainConfig``;
             its routine, view and teacher must be the routine's (checked by :meth:`config`).
@@ -231,6 +235,7 @@ class TaskSpec:
     pixel_fields: tuple[str, ...] = ()
     scales: Mapping[str, tuple[Mapping[str, Any], ...]] = dataclasses.field(default_factory=dict)
     references: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    reward_learners: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         def fail(msg: str) -> None:
@@ -279,6 +284,12 @@ class TaskSpec:
                             device="cpu")
             except (KeyError, IndexError) as err:
                 fail(f"{text!r} names an unknown setting {err}")
+        for preset, by_reward in self.reward_learners.items():
+            unknown = set(by_reward) - set(self.reward_structures)
+            if preset not in self.learner_presets or unknown:
+                fail(f"reward learners of {preset!r}: need a preset of "
+                     f"{sorted(self.learner_presets)} and reward structures of "
+                     f"{sorted(self.reward_structures)}, got {sorted(by_reward)}")
         if not set(self.references) <= set(REFERENCE_KINDS):
             fail(f"references {sorted(self.references)} must be among {REFERENCE_KINDS}")
         for scale, variants in self.scales.items():
@@ -374,12 +385,18 @@ class TaskSpec:
         world = self.world_config(settings["preset"], settings.get("world_overrides", ()))
         return self.make_env(world, options)
 
+    def learner(self, preset: str, reward: str | None = None) -> Any:
+        """The learner preset of runs on ``preset`` with reward structure ``reward``: its
+        entry in :attr:`reward_learners`, else ``learner_presets[preset]`` (also for None)."""
+        return self.reward_learners.get(preset, {}).get(reward, self.learner_presets[preset])
+
     def config(self, preset: str, routine: str, steps: int | None = None,
-               seed: int = 0) -> TrainConfig:
+               seed: int = 0, reward: str | None = None) -> TrainConfig:
         """The :class:`TrainConfig` of routine ``routine`` (a name of :attr:`routines`) on
-        preset ``preset``; ``steps`` (None: the preset's budget) overrides the budget."""
+        preset ``preset`` with reward structure ``reward`` (:meth:`learner`; None: the
+        preset's learner); ``steps`` (None: the preset's budget) overrides the budget."""
         spec = self.routines[routine]
-        cfg = self.train_config(routine, self.learner_presets[preset], steps, seed)
+        cfg = self.train_config(routine, self.learner(preset, reward), steps, seed)
         got = (cfg.routine, cfg.view, cfg.teacher)
         if got != (spec.routine, spec.view, spec.teacher):
             raise ValueError(f"task {self.name!r}: train_config({routine!r}) gives (routine, "
@@ -413,7 +430,8 @@ def check_task(spec: TaskSpec, preset: str) -> None:
     settings = spec.settings(preset, spec.default_reward)
     env = spec.build_env(settings)
     for name, routine in spec.routines.items():
-        spec.config(preset, name)
+        for reward in (None, *spec.reward_learners.get(preset, {})):
+            spec.config(preset, name, reward=reward)
         if routine.view not in env.view_names:
             raise ValueError(f"task {spec.name!r}: routine {name!r} reads view "
                              f"{routine.view!r}; the env has {env.view_names}")

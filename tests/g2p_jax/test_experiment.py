@@ -62,7 +62,8 @@ def test_runs_are_named_by_seed_and_budget_and_fresh_removes_only_the_one_named(
     assert (run_dir, teacher) == (os.path.join(runs, "expert", "seed1"), None)
     assert sorted(os.listdir(os.path.join(runs, "expert"))) == ["seed0", "seed1-steps9000"]
     default = spec.config("test", "expert").total_steps
-    assert experiment.budget_arg(spec, argparse.Namespace(steps=default, preset="test"),
+    assert experiment.budget_arg(spec, argparse.Namespace(steps=default, preset="test",
+                                                          reward="terminal"),
                                  "expert") is None
     assert experiment.result_name("expert", 0, None) == "expert"
     assert experiment.result_name("expert", 2, 9000) == "expert.seed2.steps9000"

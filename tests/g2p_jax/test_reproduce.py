@@ -70,6 +70,15 @@ def test_the_plan_covers_every_variant_reward_and_table_routine():
     assert [v["n"] for v in TASKS["predator_prey"].variants("cpu")] == [3, 6]
 
 
+def test_a_reward_with_its_own_learner_gives_its_cells_that_learner():
+    # The toy's learner preset is its budget (640 steps); terminal runs take 1280.
+    spec = _spec(reward_learners={"test": {"terminal": 1280}})
+    cells = make_plan({"toy": spec}, "test", (0,), routines=["grid_rl"])
+    assert [c.config(0).total_steps for c in cells] == [1280, 1280]
+    assert [c.config(0).total_steps for c in make_plan({"toy": _spec()}, "test", (0,),
+                                                       routines=["grid_rl"])] == [640, 640]
+
+
 def test_the_plan_says_when_the_time_left_is_unknown():
     from types import SimpleNamespace
 

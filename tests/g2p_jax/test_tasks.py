@@ -182,6 +182,8 @@ def test_world_overrides_are_typed_sorted_and_name_the_path():
     (dict(default_preset="paper"), "default preset"),
     (dict(learner_presets={"test": 640, "other": 640}), "differ"),
     (dict(title="Toy {colour}"), "unknown setting"),
+    (dict(reward_learners={"paper": {"terminal": 640}}), "reward learners of 'paper'"),
+    (dict(reward_learners={"test": {"shaped": 640}}), "reward learners of 'test'"),
     (dict(options=(TaskOption("seed", int, 0, "clash"),)), "clash"),
     (dict(metrics=(Metric("right", "success"), Metric("right", "success"))), "unique"),
     (dict(paper=PaperNumbers(by="length", values={(8, "student"): {"wrong": (1.0,)}})),
@@ -204,6 +206,21 @@ def test_malformed_routines_and_metrics_are_refused():
         Metric("spl", "spl", at=("@50%",))
     with pytest.raises(ValueError):
         Metric("spl", "spl", fmt=".1q")
+
+
+def test_a_reward_structure_with_its_own_learner_gets_it_in_every_run(tmp_path):
+    # The toy's learner preset is its budget: 640 steps, 1280 for terminal runs.
+    spec, _ = toy_spec(reward_learners={"test": {"terminal": 1280}})
+    assert spec.learner("test") == 640 and spec.learner("test", "terminal") == 1280
+    assert spec.config("test", "grid_rl").total_steps == 640
+    assert spec.config("test", "grid_rl", reward="terminal").total_steps == 1280
+    common = ["--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs"),
+              "--no-progress"]
+    summary = experiment.main(spec, ["--routine", "grid_rl", *common])
+    assert summary["routines"]["grid_rl"]["env_steps"] == 1280
+    # The run folder is the preset's (no budget in its name): 1280 is this reward's budget.
+    assert (tmp_path / "runs/toy/test/len8/terminal/grid_rl/seed0").is_dir()
+    check_task(spec, "test")
 
 
 def test_a_train_config_that_contradicts_its_routine_is_refused():

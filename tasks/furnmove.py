@@ -44,6 +44,12 @@ class TrainPreset:
     # CORDIAL's weight anneals over cordial-sync's 5000 episodes, counted here in joint steps
     # (the episodes of an untrained policy run to the 250-step limit).
     coordination_anneal_steps: int = 5000 * 250
+    # CORDIAL's weight starts at coordination_coef and anneals to coordination_coef x
+    # coordination_floor (g2p_jax.ppo.PPOConfig).
+    coordination_coef: float = 1.0
+    coordination_floor: float = 0.01
+    # Gain of the mixture components' logit init (NetConfig.component_init_scale).
+    component_init_scale: float = 0.01
     eval_fracs: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0)
 
     def __post_init__(self) -> None:
@@ -74,6 +80,17 @@ TRAIN_PRESETS = {
                         coordination_anneal_steps=400, eval_fracs=(0.1, 1.0)),
 }
 
+# With terminal rewards the cpu preset's learner falls to passing or stalls at the
+# coordination-only level (results/furnmove/README.md#a2c-and-ppo): its 13 components start at
+# nearly the same marginals and do not separate. Started apart (gain 3.0) under a CORDIAL
+# weight of 10 annealed to 1 over 0.5M steps, the pair keeps coordinating and its success
+# goes on rising past that level (48.6% val success at 4M steps).
+REWARD_LEARNERS = {
+    "cpu": {"terminal": dataclasses.replace(
+        TRAIN_PRESETS["cpu"], expert_steps=4_000_000, component_init_scale=3.0,
+        coordination_coef=10.0, coordination_anneal_steps=500_000, coordination_floor=0.1)},
+}
+
 ROUTINES = {
     "expert": RoutineSpec("expert", "grid"),
     # cordial-sync's marginal baseline: the same model with one mixture component.
@@ -96,7 +113,8 @@ def net_config(view: str, preset: TrainPreset, mixture_components: int = NUM_ACT
     per-agent critic."""
     common = dict(num_actions=NUM_ACTIONS, hidden_size=preset.hidden_size,
                   feature_size=preset.feature_size, core="lstm", joint=True,
-                  mixture_components=mixture_components, comm="talk_reply")
+                  mixture_components=mixture_components, comm="talk_reply",
+                  component_init_scale=preset.component_init_scale)
     if view == "grid":
         return NetConfig(encoder="grid_cnn", image_key="cells", cell_embedding=8,
                          conv_widths=preset.grid_conv_widths, **common)
@@ -112,7 +130,8 @@ def train_config(routine: str, preset: TrainPreset, steps: int | None, seed: int
     k = 1 if routine == "marginal_expert" else NUM_ACTIONS
     # Both learners: cordial-sync's gamma, entropy and CORDIAL loss.
     common = dict(lr=preset.lr, gamma=0.99, entropy_coef=0.01, max_grad_norm=1.0,
-                  coordination_coef=1.0,
+                  coordination_coef=preset.coordination_coef,
+                  coordination_floor=preset.coordination_floor,
                   coordination_anneal_steps=preset.coordination_anneal_steps)
     if preset.learner == "ppo":
         ppo = PPOConfig(gae_lambda=0.95, clip=0.2, num_epochs=4, num_minibatches=4,
@@ -158,6 +177,7 @@ SPEC = TaskSpec(
     world_presets=PRESETS,
     pixel_fields=("image_size", "camera_height_m", "hfov_deg"),
     learner_presets=TRAIN_PRESETS,
+    reward_learners=REWARD_LEARNERS,
     net_config=net_config,
     train_config=train_config,
     reward_structures=REWARD_STRUCTURES,

@@ -131,3 +131,33 @@ def test_the_presets_learners():
         assert cfg.coordination_anneal_steps == preset.coordination_anneal_steps
     with pytest.raises(ValueError, match="unknown learner 'sgd'"):
         dataclasses.replace(TRAIN_PRESETS["cpu"], learner="sgd")
+
+
+def test_the_cpu_terminal_runs_take_their_own_learner():
+    """With terminal rewards the cpu preset's runs start the 13 components apart and weight
+    CORDIAL 10x, annealed to 1x over 0.5M steps, over a 4M-step expert budget; shaped and the
+    appendix's structure keep the preset's learner."""
+    import jax.numpy as jnp
+
+    from g2p_tasks import TASKS
+
+    spec = TASKS["furnmove"]
+    terminal = spec.config("cpu", "expert", reward="terminal")
+    assert terminal.total_steps == 4_000_000 and terminal.net.component_init_scale == 3.0
+    ppo = terminal.ppo
+    assert (ppo.coordination_coef, ppo.coordination_floor,
+            ppo.coordination_anneal_steps) == (10.0, 0.1, 500_000)
+    # The weight: 10 at the start, 1 from 0.5M steps on.
+    weights = [ppo.coordination_coef * float(ppo.coordination_weight(jnp.asarray(s)))
+               for s in (0, 250_000, 500_000, 3_000_000)]
+    assert weights == pytest.approx([10.0, 5.0, 1.0, 1.0])
+    # Every routine of a terminal run reads the same learner; the students keep their budget.
+    student = spec.config("cpu", "directpix", reward="terminal")
+    assert (student.total_steps, student.net.component_init_scale,
+            student.ppo.coordination_coef) == (1_000_000, 3.0, 10.0)
+    for reward in ("shaped", "terminal_no_failed_action", None):
+        cfg = spec.config("cpu", "expert", reward=reward)
+        assert cfg == spec.config("cpu", "expert")
+        assert (cfg.total_steps, cfg.net.component_init_scale, cfg.ppo.coordination_coef,
+                cfg.ppo.coordination_floor) == (3_000_000, 0.01, 1.0, 0.01)
+

@@ -257,7 +257,8 @@ def bench_task_profile(spec: TaskSpec, settings: dict, routine: str, updates: in
     and T rollout steps, the env step alone and the step with the routine's view, the env's
     part of ``collect_s`` measured apart."""
     task = spec.build_env(settings)
-    env = wrap_for_training(task, spec.reward_structures[settings["reward"]])
+    structure = spec.reward_structures[settings["reward"]]
+    env = wrap_for_training(task, structure)
     cfg = spec.config(settings["preset"], routine, None, 0, settings["reward"])
     if num_envs:
         cfg = dataclasses.replace(cfg, num_envs=num_envs)
@@ -272,7 +273,6 @@ def bench_task_profile(spec: TaskSpec, settings: dict, routine: str, updates: in
     # The env's share of the rollout: the same B envs and T steps with random actions, the
     # step alone (for the MJX tasks, the physics with the game's rules) and the step with the
     # routine's view, each its own jitted scan, as bench_env times them.
-    structure = spec.reward_structures[settings["reward"]]
     for key, view in (("step", None), ("step_view", cfg.view)):
         timed = bench_env(task, view, cfg.num_envs, cfg.rollout_len, repeats, structure)
         row[f"{key}_s"] = timed["median_s"]

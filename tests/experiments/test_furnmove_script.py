@@ -135,7 +135,7 @@ def test_the_presets_learners():
 
 def test_the_cpu_terminal_runs_take_their_own_learner():
     """With terminal rewards the cpu preset's runs start the 13 components apart and weight
-    CORDIAL 10x, annealed to 1x over 0.5M steps, over a 4M-step expert budget; shaped and the
+    CORDIAL 10x, annealed to 1x over 0.5M steps, over a 6M-step expert budget; shaped and the
     appendix's structure keep the preset's learner."""
     import jax.numpy as jnp
 
@@ -143,7 +143,7 @@ def test_the_cpu_terminal_runs_take_their_own_learner():
 
     spec = TASKS["furnmove"]
     terminal = spec.config("cpu", "expert", reward="terminal")
-    assert terminal.total_steps == 4_000_000 and terminal.net.component_init_scale == 3.0
+    assert terminal.total_steps == 6_000_000 and terminal.net.component_init_scale == 3.0
     ppo = terminal.ppo
     assert (ppo.coordination_coef, ppo.coordination_floor,
             ppo.coordination_anneal_steps) == (10.0, 0.1, 500_000)

@@ -84,7 +84,7 @@ TRAIN_PRESETS = {
 # coordination-only level (results/furnmove/README.md#a2c-and-ppo): its 13 components start at
 # nearly the same marginals and do not separate. Started apart (gain 3.0) under a CORDIAL
 # weight of 10 annealed to 1 over 0.5M steps, the pair keeps coordinating and its success
-# goes on rising past that level (48.6% val success at 4M steps, 55.0% at 6M).
+# goes on rising past that level for millions of steps, hence the longer expert budget.
 REWARD_LEARNERS = {
     "cpu": {"terminal": dataclasses.replace(
         TRAIN_PRESETS["cpu"], expert_steps=6_000_000, component_init_scale=3.0,

@@ -84,10 +84,12 @@ TRAIN_PRESETS = {
 # coordination-only level (results/furnmove/README.md#a2c-and-ppo): its 13 components start at
 # nearly the same marginals and do not separate. Started apart (gain 3.0) under a CORDIAL
 # weight of 10 annealed to 1 over 0.5M steps, the pair keeps coordinating and its success
-# goes on rising past that level for millions of steps, hence the longer expert budget.
+# goes on rising past that level for millions of steps, hence the longer expert budget. Its
+# pixel students imitate a stronger teacher than the shaped one's and go on gaining past 1M
+# steps, so all three pixel routines get 2M.
 REWARD_LEARNERS = {
     "cpu": {"terminal": dataclasses.replace(
-        TRAIN_PRESETS["cpu"], expert_steps=6_000_000, component_init_scale=3.0,
+        TRAIN_PRESETS["cpu"], steps=2_000_000, expert_steps=6_000_000, component_init_scale=3.0,
         coordination_coef=10.0, coordination_anneal_steps=500_000, coordination_floor=0.1)},
 }
 

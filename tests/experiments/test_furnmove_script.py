@@ -135,8 +135,9 @@ def test_the_presets_learners():
 
 def test_the_cpu_terminal_runs_take_their_own_learner():
     """With terminal rewards the cpu preset's runs start the 13 components apart and weight
-    CORDIAL 10x, annealed to 1x over 0.5M steps, over a 6M-step expert budget; shaped and the
-    appendix's structure keep the preset's learner."""
+    CORDIAL 10x, annealed to 1x over 0.5M steps, over a 6M-step expert budget and a 2M-step
+    budget for each pixel routine; shaped and the appendix's structure keep the preset's
+    learner."""
     import jax.numpy as jnp
 
     from g2p_tasks import TASKS
@@ -151,10 +152,12 @@ def test_the_cpu_terminal_runs_take_their_own_learner():
     weights = [ppo.coordination_coef * float(ppo.coordination_weight(jnp.asarray(s)))
                for s in (0, 250_000, 500_000, 3_000_000)]
     assert weights == pytest.approx([10.0, 5.0, 1.0, 1.0])
-    # Every routine of a terminal run reads the same learner; the students keep their budget.
-    student = spec.config("cpu", "directpix", reward="terminal")
-    assert (student.total_steps, student.net.component_init_scale,
-            student.ppo.coordination_coef) == (1_000_000, 3.0, 10.0)
+    # Every routine of a terminal run reads the same learner, each pixel routine a 2M budget.
+    for routine in ("gridtopix", "gridtopix_then_directpix", "directpix"):
+        student = spec.config("cpu", routine, reward="terminal")
+        assert (student.total_steps, student.net.component_init_scale,
+                student.ppo.coordination_coef) == (2_000_000, 3.0, 10.0)
+    assert spec.config("cpu", "directpix", reward="shaped").total_steps == 1_000_000
     for reward in ("shaped", "terminal_no_failed_action", None):
         cfg = spec.config("cpu", "expert", reward=reward)
         assert cfg == spec.config("cpu", "expert")

@@ -86,8 +86,7 @@ TRAIN_PRESETS = {
 # weight of 10 annealed to 1 over 0.5M steps, the pair keeps coordinating and its success
 # goes on rising past that level for millions of steps, hence the longer expert budget. Its
 # pixel students imitate a stronger teacher than the shaped one's and go on gaining past 1M
-# steps, so every routine but the expert gets 2M (the lookahead diagnostic's recorded run
-# predates that: 1M).
+# steps, so every routine but the expert gets 2M.
 REWARD_LEARNERS = {
     "cpu": {"terminal": dataclasses.replace(
         TRAIN_PRESETS["cpu"], steps=2_000_000, expert_steps=6_000_000, component_init_scale=3.0,
